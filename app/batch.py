@@ -175,9 +175,13 @@ class BatchSim:
         """The ball's projection in both cameras with centroid noise, triangulated."""
         if state is None:
             return None
-        px = self.loop.rig.project(state[None, :3])[:, 0, :]
-        if not np.all(np.isfinite(px)) or np.any(px < 0.0) or np.any(px >= self.size):
-            return None
+        p = state[:3]
+        px = np.empty((2, 2))
+        for i, cam in enumerate(self.loop.rig.cameras):
+            u, v, depth = cam.project_one(p)
+            if not (depth > 0.0 and 0.0 <= u < self.size[0] and 0.0 <= v < self.size[1]):
+                return None
+            px[i] = u, v
         px = px + self.rng_pixels.normal(scale=self.pixel_std, size=px.shape)
         return self.loop.pipeline.from_pixels(px[0], px[1])
 

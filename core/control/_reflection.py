@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 import numpy.typing as npt
 
-from .._frames import bc_to_normal, normal_to_bc
-from ._contact import apply_contact
+from .._frames import normal_to_bc
+from ._contact import SHELL_INERTIA, apply_contact, contact_impulse
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -64,17 +67,45 @@ def reflection_bc(
     if restitution == 1.0 and not np.any(u) and not spinning:
         return b, c
     d_hat = np.asarray(d, dtype=np.float64) / np.linalg.norm(d)
+    w = np.zeros(3) if spin is None else np.asarray(spin, dtype=np.float64)
+    return _gauss_newton_bc(
+        np.asarray(v_in, dtype=np.float64), d_hat, restitution, u, w, friction, radius_m,
+        SHELL_INERTIA, b, c, iterations,
+    )  # fmt: skip
 
-    def residual(bb: float, cc: float) -> FloatArray:
-        v = outgoing_velocity(v_in, bc_to_normal(bb, cc), restitution, u, spin, friction, radius_m)
-        return v / np.linalg.norm(v) - d_hat
 
+@numba.njit(cache=True)
+def _residual(v_in, d_hat, e, u, w, mu, r, k, b, c, s, out):  # pragma: no cover - compiled
+    """``out`` = direction of the ball after the contact with normal (B, C), minus ``d_hat``."""
+    s[0], s[1], s[2] = 0.0, 0.0, 0.0
+    s[3], s[4], s[5] = v_in[0], v_in[1], v_in[2]
+    s[6], s[7], s[8] = w[0], w[1], w[2]
+    n = np.array([math.cos(c) * math.sin(b), -math.sin(c), math.cos(b) * math.cos(c)])
+    contact_impulse(s, n, u, e, mu, r, k)  # separating already: the ball goes on as it came
+    norm = math.sqrt(s[3] * s[3] + s[4] * s[4] + s[5] * s[5])
+    for i in range(3):
+        out[i] = s[3 + i] / norm - d_hat[i]
+
+
+@numba.njit(cache=True)
+def _gauss_newton_bc(v_in, d_hat, e, u, w, mu, r, k, b, c, iterations):  # pragma: no cover
+    """Gauss–Newton on ``(B, C)`` from the mirror normal, forward-difference Jacobian."""
     eps = 1e-6
+    s = np.empty(9)
+    r0, rb, rc = np.empty(3), np.empty(3), np.empty(3)
     for _ in range(iterations):
-        r = residual(b, c)
-        if float(r @ r) < 1e-24:
+        _residual(v_in, d_hat, e, u, w, mu, r, k, b, c, s, r0)
+        if r0[0] * r0[0] + r0[1] * r0[1] + r0[2] * r0[2] < 1e-24:
             break
-        J = np.column_stack([(residual(b + eps, c) - r) / eps, (residual(b, c + eps) - r) / eps])
-        step, *_ = np.linalg.lstsq(J, -r, rcond=None)
-        b, c = b + float(step[0]), c + float(step[1])
+        _residual(v_in, d_hat, e, u, w, mu, r, k, b + eps, c, s, rb)
+        _residual(v_in, d_hat, e, u, w, mu, r, k, b, c + eps, s, rc)
+        # least squares of the 3x2 system J step = -r0 through its normal equations
+        jb, jc = (rb - r0) / eps, (rc - r0) / eps
+        a11, a12, a22 = jb @ jb, jb @ jc, jc @ jc
+        g1, g2 = -(jb @ r0), -(jc @ r0)
+        det = a11 * a22 - a12 * a12
+        if abs(det) < 1e-300:
+            break
+        b += (a22 * g1 - a12 * g2) / det
+        c += (a11 * g2 - a12 * g1) / det
     return b, c

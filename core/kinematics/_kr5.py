@@ -7,8 +7,10 @@ Modified DH (Craig): ``T_{i-1,i} = Rx(α_{i-1}) · Tx(a_{i-1}) · Rz(θ_i + offs
 
 from __future__ import annotations
 
+import functools
 import math
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -67,66 +69,110 @@ def within_limits(q: FloatArray, margin_rad: float = 0.0) -> bool:
     return bool(np.all(q >= JOINT_LOWER + margin_rad) and np.all(q <= JOINT_UPPER - margin_rad))
 
 
-def _rot_z(angle: float) -> FloatArray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+_TWO_PI = 2.0 * math.pi
+# wrist-centre and arm constants as plain floats for the kernels
+_SU, _SZ, _UA, _FA = float(_SHOULDER_U), float(_SHOULDER_Z), float(_UPPER_ARM), _FOREARM
+_OFF3, _OFF6 = float(DH_OFFSET[2]), float(DH_OFFSET[5])
 
 
-def _r_base_joint2(q1: float) -> FloatArray:
-    """``Rz(q1) · Rx(−90°)``: the rotation up to joint 2's frame before q2 (α1 = −90°)."""
-    c, s = math.cos(q1), math.sin(q1)
-    return np.array([[c, 0.0, -s], [s, 0.0, c], [0.0, -1.0, 0.0]])
-
-
+@numba.njit(cache=True)
 def _wrap(angle: float) -> float:
     return math.atan2(math.sin(angle), math.cos(angle))
 
 
-def _arm_solutions(p_wrist: FloatArray) -> list[tuple[float, float, float]]:
-    """(q1, q2, q3) placing the wrist centre at ``p_wrist``: up to 4 (front/back × elbow)."""
-    px, py, pz = p_wrist
+@numba.njit(cache=True)
+def _inverse_kernel(T: FloatArray, q4_hint: float, out: FloatArray) -> int:
+    """All joint solutions of ``T_base_flange`` into ``out`` (8, 6); returns how many.
+
+    Arm: the wrist centre fixes q1 (front/back) and q2, q3 (elbow up/down). Wrist: with
+    ``R_3_6`` the rotation left for axes 4-6, ``Rx(-90) Rz(θ4) Rx(90) Rz(θ5) Rx(-90) Rz(θ6)``
+    = ``Ry(θ4) Rz(θ5) Ry(θ6) Rx(-90)``, so ``N = R_3_6 Rx(90)`` holds Y-Z-Y Euler angles:
+    two solutions, or one at the q5 = 0 singularity where only θ4 ± θ6 is defined and θ4
+    stays at ``q4_hint``.
+    """
+    px = T[0, 3] - _WRIST_TO_FLANGE * T[0, 2]
+    py = T[1, 3] - _WRIST_TO_FLANGE * T[1, 2]
+    pz = T[2, 3] - _WRIST_TO_FLANGE * T[2, 2]
     base = math.atan2(py, px) if math.hypot(px, py) > _EPS else 0.0
-    out = []
-    for q1 in (base, _wrap(base + math.pi)):
-        rho = math.cos(q1) * px + math.sin(q1) * py
-        u, w = rho - _SHOULDER_U, pz - _SHOULDER_Z
-        cos_psi = (u * u + w * w - _UPPER_ARM**2 - _FOREARM**2) / (2.0 * _UPPER_ARM * _FOREARM)
+    k = 0
+    for branch in range(2):
+        q1 = base if branch == 0 else _wrap(base + math.pi)
+        c1, s1 = math.cos(q1), math.sin(q1)
+        u, w = c1 * px + s1 * py - _SU, pz - _SZ
+        cos_psi = (u * u + w * w - _UA * _UA - _FA * _FA) / (2.0 * _UA * _FA)
         if cos_psi > 1.0 + 1e-9 or cos_psi < -1.0 - 1e-9:
             continue
         psi0 = math.acos(max(-1.0, min(1.0, cos_psi)))
-        for psi in (psi0, -psi0):
-            q2 = -math.atan2(w, u) - math.atan2(
-                _FOREARM * math.sin(psi), _UPPER_ARM + _FOREARM * math.cos(psi)
+        for elbow in range(2):
+            psi = psi0 if elbow == 0 else -psi0
+            q2 = _wrap(
+                -math.atan2(w, u) - math.atan2(_FA * math.sin(psi), _UA + _FA * math.cos(psi))
             )
-            q3 = psi + math.pi / 2.0 - _FOREARM_ANGLE
-            out.append((_wrap(q1), _wrap(q2), _wrap(q3)))
+            q3 = _wrap(psi + math.pi / 2.0 - _FOREARM_ANGLE)
+            # R_base_3 = Rz(q1) Rx(-90) Rz(q2 + q3 + offset3); R_3_6 = R_base_3^T R
+            c23, s23 = math.cos(q2 + q3 + _OFF3), math.sin(q2 + q3 + _OFF3)
+            # rows of R_base_3^T: columns of R_base_3
+            a0 = (c1 * c23, s1 * c23, -s23)
+            a1 = (-c1 * s23, -s1 * s23, -c23)
+            a2 = (-s1, c1, 0.0)
+            # N = R_3_6 Rx(90): N[:, 0] = R_3_6[:, 0], N[:, 1] = R_3_6[:, 2], N[:, 2] = -R_3_6[:, 1]
+            n00 = a0[0] * T[0, 0] + a0[1] * T[1, 0] + a0[2] * T[2, 0]
+            n01 = a0[0] * T[0, 2] + a0[1] * T[1, 2] + a0[2] * T[2, 2]
+            n02 = -(a0[0] * T[0, 1] + a0[1] * T[1, 1] + a0[2] * T[2, 1])
+            n10 = a1[0] * T[0, 0] + a1[1] * T[1, 0] + a1[2] * T[2, 0]
+            n11 = a1[0] * T[0, 2] + a1[1] * T[1, 2] + a1[2] * T[2, 2]
+            n12 = -(a1[0] * T[0, 1] + a1[1] * T[1, 1] + a1[2] * T[2, 1])
+            n21 = a2[0] * T[0, 2] + a2[1] * T[1, 2] + a2[2] * T[2, 2]
+            s5, c5 = math.hypot(n10, n12), n11
+            if s5 < 1e-9:
+                total = math.atan2(n02, n00) if c5 > 0 else -math.atan2(n02, n00)
+                q5 = 0.0 if c5 > 0 else math.pi
+                th6 = total - q4_hint if c5 > 0 else q4_hint - total
+                row = out[k]
+                row[0], row[1], row[2] = _wrap(q1), q2, q3
+                row[3], row[4], row[5] = _wrap(q4_hint), _wrap(q5), _wrap(th6 - _OFF6)
+                k += 1
+            else:
+                for sign in (1.0, -1.0):
+                    row = out[k]
+                    row[0], row[1], row[2] = _wrap(q1), q2, q3
+                    row[3] = _wrap(math.atan2(sign * n21, -sign * n01))
+                    row[4] = _wrap(math.atan2(sign * s5, c5))
+                    row[5] = _wrap(math.atan2(sign * n12, sign * n10) - _OFF6)
+                    k += 1
             if psi0 < _EPS:
                 break
-    return out
+    return k
 
 
-def _wrist_solutions(R_3_6: FloatArray, q4_hint: float) -> list[tuple[float, float, float]]:
-    """(q4, q5, q6) for the wrist rotation ``R_3_6``: two, or one at the q5 = 0 singularity.
-
-    The wrist is ``Rx(-90) Rz(θ4) Rx(90) Rz(θ5) Rx(-90) Rz(θ6)`` = ``Ry(θ4) Rz(θ5) Ry(θ6) Rx(-90)``,
-    so ``N = R_3_6 Rx(90)`` holds Y-Z-Y Euler angles.
-    """
-    N = R_3_6 @ np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-    s5 = math.hypot(N[1, 0], N[1, 2])
-    c5 = N[1, 1]
-    if s5 < 1e-9:
-        # axes 4 and 6 aligned: only θ4 ± θ6 is defined; keep θ4 where it was
-        total = math.atan2(N[0, 2], N[0, 0]) if c5 > 0 else -math.atan2(N[0, 2], N[0, 0])
-        q5 = 0.0 if c5 > 0 else math.pi
-        th6 = total - q4_hint if c5 > 0 else q4_hint - total
-        return [(_wrap(q4_hint), _wrap(q5), _wrap(th6 - DH_OFFSET[5]))]
-    out = []
-    for sign in (1.0, -1.0):
-        q4 = math.atan2(sign * N[2, 1], -sign * N[0, 1])
-        q5 = math.atan2(sign * s5, c5)
-        th6 = math.atan2(sign * N[1, 2], sign * N[1, 0])
-        out.append((_wrap(q4), _wrap(q5), _wrap(th6 - DH_OFFSET[5])))
-    return out
+@numba.njit(cache=True)
+def _nearest_kernel(
+    sols: FloatArray, k: int, q_ref: FloatArray, lo: FloatArray, hi: FloatArray, out: FloatArray
+) -> bool:
+    """The limit-respecting solution nearest ``q_ref`` into ``out``: per joint the nearest
+    2π-equivalent inside its range (A4/A6 have > 360°), then the solution with the least
+    sum of squares; False when every solution violates a limit. Ties go to the first."""
+    best_cost = np.inf
+    trial = np.empty(6)
+    for i in range(k):
+        cost = 0.0
+        for j in range(6):
+            best_d, best_v = np.inf, 0.0
+            for turn in range(-2, 3):
+                v = sols[i, j] + _TWO_PI * turn
+                if lo[j] <= v <= hi[j]:
+                    d = abs(v - q_ref[j])
+                    if d < best_d:
+                        best_d, best_v = d, v
+            if best_d == np.inf:
+                cost = np.inf
+                break
+            cost += best_d * best_d
+            trial[j] = best_v
+        if cost < best_cost:
+            best_cost = cost
+            out[:] = trial
+    return best_cost < np.inf
 
 
 def inverse(T_base_flange: FloatArray, q4_hint: float = 0.0) -> FloatArray:
@@ -134,18 +180,9 @@ def inverse(T_base_flange: FloatArray, q4_hint: float = 0.0) -> FloatArray:
 
     ``q4_hint`` fixes A4 at the wrist singularity (q5 = 0), where only A4 + A6 is defined.
     """
-    T = np.asarray(T_base_flange, dtype=np.float64)
-    R = T[:3, :3]
-    p_wrist = T[:3, 3] - _WRIST_TO_FLANGE * R[:, 2]
-    sols = []
-    for q1, q2, q3 in _arm_solutions(p_wrist):
-        R_base_3 = _r_base_joint2(q1) @ _rot_z(q2 + q3 + DH_OFFSET[2])
-        for q4, q5, q6 in _wrist_solutions(R_base_3.T @ R, q4_hint):
-            sols.append((q1, q2, q3, q4, q5, q6))
-    return np.array(sols, dtype=np.float64).reshape(-1, 6)
-
-
-_TURNS = 2.0 * math.pi * np.arange(-2, 3)  # A4, A6 (and any joint) in 2π-equivalents
+    out = np.empty((8, 6))
+    k = _inverse_kernel(np.ascontiguousarray(T_base_flange, dtype=np.float64), q4_hint, out)
+    return out[:k].copy()
 
 
 def nearest_inverse(
@@ -153,21 +190,15 @@ def nearest_inverse(
 ) -> FloatArray | None:
     """The limit-respecting solution (6,) nearest ``q_ref`` (A4/A6 may use their > 360° range),
     or None when the pose is out of reach or every solution violates a limit."""
-    q_ref = np.asarray(q_ref, dtype=np.float64)
-    sols = inverse(T_base_flange, q4_hint=float(q_ref[3]))
-    if not len(sols):
+    q_ref = np.ascontiguousarray(q_ref, dtype=np.float64)
+    sols = np.empty((8, 6))
+    k = _inverse_kernel(
+        np.ascontiguousarray(T_base_flange, dtype=np.float64), float(q_ref[3]), sols
+    )
+    out = np.empty(6)
+    if not _nearest_kernel(sols, k, q_ref, JOINT_LOWER + margin_rad, JOINT_UPPER - margin_rad, out):
         return None
-    lo, hi = JOINT_LOWER + margin_rad, JOINT_UPPER - margin_rad
-    cands = sols[:, :, None] + _TURNS  # (K, 6, 5)
-    inside = (cands >= lo[None, :, None]) & (cands <= hi[None, :, None])
-    dist = np.where(inside, np.abs(cands - q_ref[None, :, None]), np.inf)
-    k = dist.argmin(axis=2)[..., None]
-    best = np.take_along_axis(dist, k, 2)[..., 0]  # (K, 6) per joint, separable
-    cost = np.sum(best**2, axis=1)  # inf where some joint has no legal equivalent
-    i = int(np.argmin(cost))
-    if not np.isfinite(cost[i]):
-        return None
-    return np.take_along_axis(cands, k, 2)[i, :, 0].copy()
+    return out
 
 
 # The racket mount: the face centre sits ``tool_offset_m`` out along the flange axis on a
@@ -203,12 +234,19 @@ def racket_pose(q: FloatArray, tool_offset_m: float) -> FloatArray:
 
 def racket_to_flange(T_base_racket: FloatArray, tool_offset_m: float) -> FloatArray:
     """``T_base_flange`` that puts the racket face at ``T_base_racket``."""
+    return np.asarray(T_base_racket, dtype=np.float64) @ _racket_flange(float(tool_offset_m))
+
+
+@functools.lru_cache(maxsize=8)
+def _racket_flange(tool_offset_m: float) -> FloatArray:
+    """``T_racket_flange`` (4, 4), the inverse of :func:`tool_transform` (read-only)."""
     T_flange_racket = tool_transform(tool_offset_m)
     R, t = T_flange_racket[:3, :3], T_flange_racket[:3, 3]
-    T_racket_flange = np.eye(4)
-    T_racket_flange[:3, :3] = R.T
-    T_racket_flange[:3, 3] = -R.T @ t
-    return np.asarray(T_base_racket, dtype=np.float64) @ T_racket_flange
+    T = np.eye(4)
+    T[:3, :3] = R.T
+    T[:3, 3] = -R.T @ t
+    T.setflags(write=False)
+    return T
 
 
 # Near the racket's home pose (0.5, 0, 0.45) m face up: the reference for choosing among solutions.

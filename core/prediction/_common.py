@@ -32,28 +32,43 @@ def measurement_problem(
         return "measurement rejected: time is not a number"
     if not math.isfinite(tf):
         return "measurement rejected: time is not finite"
-    p = np.asarray(p_world, dtype=np.float64) if _is_numeric(p_world) else None
+    p = _as_float_array(p_world)
     if p is None or p.shape != (3,):
         return "measurement rejected: position must be 3 numbers"
-    if not np.all(np.isfinite(p)):
+    if not np.isfinite(p).all():
         return "measurement rejected: position is not finite"
     if cov is not None:
-        c = np.asarray(cov, dtype=np.float64) if _is_numeric(cov) else None
-        if c is None or c.shape != (3, 3) or not np.all(np.isfinite(c)):
+        c = _as_float_array(cov)
+        if c is None or c.shape != (3, 3) or not np.isfinite(c).all():
             return "measurement rejected: covariance must be a finite 3×3 matrix"
-        if np.min(np.linalg.eigvalsh(0.5 * (c + c.T))) <= 0.0:
+        if not _positive_definite3(c):
             return "measurement rejected: covariance is not positive definite"
     if last_t is not None and tf <= last_t:
         return "measurement rejected: time is not after the previous measurement"
     return None
 
 
-def _is_numeric(x: object) -> bool:
+def _as_float_array(x: object) -> FloatArray | None:
+    """``x`` as a float64 array (itself when it is one already), or None if not numeric."""
+    if isinstance(x, np.ndarray) and x.dtype == np.float64:
+        return x
     try:
-        np.asarray(x, dtype=np.float64)
+        return np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError):
+        return None
+
+
+def _positive_definite3(c: FloatArray) -> bool:
+    """Sylvester's criterion on the symmetric part of a finite (3, 3) matrix: every leading
+    principal minor positive (the same as its smallest eigenvalue being positive)."""
+    a, b, cc = float(c[0, 0]), 0.5 * float(c[0, 1] + c[1, 0]), 0.5 * float(c[0, 2] + c[2, 0])
+    d, e, f = float(c[1, 1]), 0.5 * float(c[1, 2] + c[2, 1]), float(c[2, 2])
+    if a <= 0.0:
         return False
-    return True
+    m2 = a * d - b * b
+    if m2 <= 0.0:
+        return False
+    return a * (d * f - e * e) - b * (b * f - e * cc) + cc * (b * e - d * cc) > 0.0
 
 
 def mahalanobis_sq(y: FloatArray, s: FloatArray) -> float:

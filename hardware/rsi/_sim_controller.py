@@ -23,15 +23,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core import Settings, abc_to_matrix
+from core import Settings
 from core.kinematics import HOME_JOINTS, nearest_inverse, racket_to_flange
 
 from ._codec import FloatArray, RsiProtocolError, build_rob, parse_sen
+from ._motion import advance_motion, pose_matrix
 from ._transport import Address, UdpTransport
 
 _SUBSTEP_S = 0.0005  # motion integration step
 _SPEED_SCATTER = 0.02  # relative per-command spread of the top speed (repeatability)
 _COMMAND_EPS = 1e-7  # m / rad: smaller changes of the commanded pose are not new commands
+_ZERO3 = np.zeros(3)
 
 
 @dataclass(frozen=True)
@@ -61,7 +63,7 @@ class ControllerStats:
 
 
 class _Command:
-    __slots__ = ("t_received", "t_onset", "target", "t_peak", "peak", "offset", "scale", "dist0")
+    __slots__ = ("t_received", "t_onset", "target", "peak", "offset", "scale", "dist0")
 
     def __init__(
         self,
@@ -72,14 +74,14 @@ class _Command:
         scale: float,
     ) -> None:
         self.t_received, self.t_onset, self.target = t_received, t_onset, target
-        self.t_peak: float | None = None
-        self.peak = 0.0
+        self.peak = np.zeros(2)  # top speed while this was the goal, and when
         self.offset, self.scale = offset, scale
         self.dist0 = 0.0
 
     def record(self) -> CommandRecord:
+        speed, t_peak = float(self.peak[0]), float(self.peak[1])
         return CommandRecord(
-            self.t_received, self.t_onset, self.target.copy(), self.t_peak, self.peak
+            self.t_received, self.t_onset, self.target.copy(), t_peak if speed > 0 else None, speed
         )
 
 
@@ -124,11 +126,14 @@ class SimKukaController:
             + 3 * [math.radians(rsi.max_total_correction_deg)]
         )
         self.tool_offset_m = r.tool_offset_m
+        self._a_max = r.max_accel_m_s2
+        self._w_max = math.radians(r.max_angular_speed_deg_s)
+        self._v_max = r.max_speed_m_s
+        self._matrix = np.empty((4, 4))
+        self._idle_peak = np.zeros(2)
         self._lock = threading.RLock()
         home = np.array([*settings.work_zone.home_m, 0.0, 0.0, 0.0])
-        q = nearest_inverse(
-            racket_to_flange(self._pose_matrix(home), self.tool_offset_m), HOME_JOINTS
-        )
+        q = self._joints_for(home, HOME_JOINTS)
         if q is None:
             raise ValueError(
                 f"work_zone.home_m {settings.work_zone.home_m} is out of the arm's reach face up"
@@ -208,9 +213,7 @@ class SimKukaController:
                     return None
             self._advance(t)
             if not np.array_equal(self._pose, self._pose_solved):  # IK only after motion
-                q = nearest_inverse(
-                    racket_to_flange(self._pose_matrix(self._pose), self.tool_offset_m), self._q
-                )
+                q = self._joints_for(self._pose, self._q)
                 if q is None:
                     self._halt("axis limit: the racket pose left the arm's range")
                     return None
@@ -261,9 +264,7 @@ class SimKukaController:
                 return
             self._total = total.copy()
             commanded = self._start + total
-            q_cmd = nearest_inverse(
-                racket_to_flange(self._pose_matrix(commanded), self.tool_offset_m), self._q_cmd
-            )
+            q_cmd = self._joints_for(commanded, self._q_cmd)
             if q_cmd is None:
                 self._halt("axis limit: commanded pose out of reach or beyond an axis limit")
                 return
@@ -284,71 +285,46 @@ class SimKukaController:
         self._log.append(cmd)
 
     # -- motion ----------------------------------------------------------------------------
-    @staticmethod
-    def _pose_matrix(pose: FloatArray) -> FloatArray:
-        T = np.eye(4)
-        T[:3, :3] = abc_to_matrix(*pose[3:])
-        T[:3, 3] = pose[:3]
-        return T
+    def _joints_for(self, pose: FloatArray, q_ref: FloatArray) -> FloatArray | None:
+        """Joints (6,) nearest ``q_ref`` that put the racket at ``pose`` (6,), or None."""
+        pose_matrix(pose, _ZERO3, 0.0, self._matrix)
+        return nearest_inverse(racket_to_flange(self._matrix, self.tool_offset_m), q_ref)
 
     def _advance(self, t: float) -> None:
-        """Integrate the motion to ``t`` in ``_SUBSTEP_S`` steps (plain floats: this runs
-        hundreds of times per cycle)."""
-        r = self.settings.robot
-        a_max, w_max = r.max_accel_m_s2, math.radians(r.max_angular_speed_deg_s)
-        px, py, pz = (float(x) for x in self._pose[:3])
-        vx, vy, vz = (float(x) for x in self._vel)
-        ang = [float(x) for x in self._pose[3:]]
+        """Integrate the motion to ``t`` (compiled, in ``_SUBSTEP_S`` steps), each pending
+        command becoming the goal at its onset."""
         tm = self._t_motion
+        pending = self._pending
         while tm < t - 1e-12:
-            dt = min(_SUBSTEP_S, t - tm)
-            while self._pending and self._pending[0].t_onset <= tm + 1e-12:
-                cmd = self._pending.popleft()
-                cmd.dist0 = math.dist(cmd.target[:3], (px, py, pz))
+            while pending and pending[0].t_onset <= tm + 1e-12:
+                cmd = pending.popleft()
+                cmd.dist0 = math.dist(cmd.target[:3], self._pose[:3])
                 self._active = cmd
                 self._goal = cmd.target
+            t_stop = min(t, pending[0].t_onset) if pending else t
             cmd = self._active
-            gx, gy, gz = (float(x) for x in self._goal[:3])
-            if cmd is not None and cmd.dist0 > 0.0:
-                s = min(1.0, max(0.0, 1.0 - math.dist((gx, gy, gz), (px, py, pz)) / cmd.dist0))
-                bend = 4.0 * s * (1.0 - s)
-                gx, gy, gz = (
-                    gx + cmd.offset[0] * bend,
-                    gy + cmd.offset[1] * bend,
-                    gz + cmd.offset[2] * bend,
+            if cmd is None:
+                offset, dist0, v_top, peak = _ZERO3, 0.0, self._v_max, self._idle_peak
+            else:
+                offset, dist0, v_top, peak = (
+                    cmd.offset,
+                    cmd.dist0,
+                    self._v_max * cmd.scale,
+                    cmd.peak,
                 )
-            ex, ey, ez = gx - px, gy - py, gz - pz
-            dist = math.sqrt(ex * ex + ey * ey + ez * ez)
-            v_top = r.max_speed_m_s * (cmd.scale if cmd is not None else 1.0)
-            # fastest approach that can still brake in time, and never past the goal in one step
-            speed = min(v_top, math.sqrt(2.0 * a_max * dist), dist / dt) if dist > 1e-12 else 0.0
-            k = speed / dist if dist > 1e-12 else 0.0
-            dvx, dvy, dvz = ex * k - vx, ey * k - vy, ez * k - vz
-            n = math.sqrt(dvx * dvx + dvy * dvy + dvz * dvz)
-            if n > a_max * dt:
-                f = a_max * dt / n
-                dvx, dvy, dvz = dvx * f, dvy * f, dvz * f
-            vx, vy, vz = vx + dvx, vy + dvy, vz + dvz
-            px, py, pz = px + vx * dt, py + vy * dt, pz + vz * dt
-            for i in range(3):
-                d_ang = float(self._goal[3 + i]) - ang[i]
-                ang[i] += max(-w_max * dt, min(w_max * dt, d_ang))
-            tm += dt
-            if cmd is not None:
-                v = math.sqrt(vx * vx + vy * vy + vz * vz)
-                if v > cmd.peak:
-                    cmd.peak, cmd.t_peak = v, tm
-        self._pose[:] = (px, py, pz, *ang)
-        self._vel[:] = (vx, vy, vz)
+            tm = advance_motion(
+                self._pose, self._vel, tm, t_stop, self._goal, offset, dist0, v_top,
+                self._a_max, self._w_max, _SUBSTEP_S, peak,
+            )  # fmt: skip
         self._t_motion = tm
 
     def racket_pose_at(self, t: float) -> FloatArray:
         """``T_world_racket`` (4, 4) at ``t`` s (world frame), for ball–racket contact."""
         with self._lock:
             self._advance(t)
-            pose = self._pose.copy()
-            pose[:3] -= self._vel * max(0.0, self._t_motion - t)  # queried just behind
-            return self._pose_matrix(pose)
+            out = np.empty((4, 4))
+            pose_matrix(self._pose, self._vel, max(0.0, self._t_motion - t), out)  # just behind
+            return out
 
     def racket_velocity_at(self, t: float) -> FloatArray:
         """(3,) racket face centre velocity, m/s, world frame, at ``t`` s."""
