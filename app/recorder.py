@@ -29,7 +29,7 @@ import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 from mcap.writer import CompressionType, Writer
@@ -46,6 +46,9 @@ from .recordings import (
     ThrowIndex,
     new_recording_id,
 )
+
+if TYPE_CHECKING:
+    from hardware.rsi import RsiCycle
 
 logger = logging.getLogger(__name__)
 
@@ -307,6 +310,25 @@ DERIVED_CHANNELS: dict[str, str] = {
     "/scene": "foxglove.SceneUpdate",
     "/tf": "foxglove.FrameTransform",
 }
+
+
+def rsi_payload(cycle: RsiCycle) -> dict | None:
+    """The ``/rsi`` message (``juggler.RsiCycle``) of one answered RSI cycle; None when the
+    controller sends no ``RIst`` (the schema and the racket's ``/tf`` need it). ``delay`` is
+    −1 when it sends no ``<Delay>``. Cheap on the caller's thread: the arrays go as they are
+    (the writer thread encodes them; a cycle's arrays are never written to again)."""
+    frame = cycle.frame
+    if frame.actual is None:
+        return None
+    return {
+        "ipoc": frame.ipoc,
+        "rist": frame.actual,
+        "rkorr": cycle.correction,
+        "reply_us": cycle.reply_us,
+        "late": cycle.late,
+        "delay": -1 if frame.delay is None else frame.delay,
+    }
+
 
 _REQUIRED: dict[str, frozenset[str]] = {
     topic: frozenset({"image"} if topic in IMAGE_CHANNELS else _SCHEMAS[name]["required"])
@@ -761,6 +783,12 @@ class Recorder:
         return True
 
     @property
+    def armed(self) -> bool:
+        """True while ``record()`` queues (between ``begin_run`` and ``end_run``, no fault):
+        lets a caller skip building payloads that would be refused."""
+        return self._armed
+
+    @property
     def stats(self) -> RecorderStats:
         run = self._run
         return RecorderStats(
@@ -918,5 +946,6 @@ __all__ = [
     "RecorderStats",
     "encode_image",
     "encode_json",
+    "rsi_payload",
     "to_log_time",
 ]

@@ -34,7 +34,7 @@ from hardware.sim import FaultPlan, SimWorld, parse_faults
 from .calibration import settings_with_calibration
 from .clock import WallClock
 from .loop import ControlLoop, apply_params, params_from_settings
-from .recorder import Recorder
+from .recorder import Recorder, rsi_payload
 from .state import CameraHealth, Mode, RsiHealth, SystemState, TransitionRefused, TunableParams
 
 log = logging.getLogger(__name__)
@@ -313,14 +313,20 @@ class Runtime:
                 log.exception("loop iteration failed")
 
     def _feed_robot(self, now: float) -> None:
-        """Robot packets seen by the responder since the last look (the watchdog's input)."""
+        """RSI cycles the responder answered since the last look: the watchdog's input and,
+        while recording, one ``/rsi`` message each (only queued: the recorder never blocks)."""
         feed = self._robot_feed
-        seen = False
+        if not feed:
+            return
+        recording = self.recorder is not None and self.recorder.armed
+        t0 = self.clock.to_monotonic(0.0)  # cycles carry monotonic arrival times
         while feed:
-            feed.popleft()
-            seen = True
-        if seen:
-            self.loop.on_robot(now)
+            cycle = feed.popleft()
+            if recording:
+                payload = rsi_payload(cycle)
+                if payload is not None:
+                    self.loop.record("/rsi", cycle.t - t0, payload)
+        self.loop.on_robot(now)
 
     def _health(self, now: float) -> None:
         if now - self._health_t < HEALTH_PERIOD_S:

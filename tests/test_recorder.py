@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 import app.recorder as recorder_module
-from app.recorder import DERIVED_CHANNELS, RECORDED_CHANNELS, Recorder
+from app.recorder import DERIVED_CHANNELS, RECORDED_CHANNELS, Recorder, rsi_payload
 from app.recordings import METADATA_RUN, METADATA_START, PART_SUFFIX, RecordingStore
 from core import Settings, abc_to_matrix, quat_wxyz_to_matrix, xyzw_to_wxyz
 from core.settings import RecordingSettings
@@ -313,6 +313,33 @@ def test_a_bug_in_scene_derivation_skips_the_message_not_the_recording(tmp_path,
     assert (rec.stats.invalid, rec.stats.written, rec.stats.fault) == (1, 1, None)
     assert rec.stats.last_invalid == "/rsi: scene bug"
     assert [m[0] for m in read_all(path)[2]] == ["/mode"]
+
+
+def test_rsi_payload_of_an_answered_cycle_is_a_valid_rsi_message(tmp_path):
+    from hardware.rsi import RobFrame, RsiCycle
+
+    rist = np.array([0.5, 0.0, 0.45, 0.0, 0.1, -0.05])
+    korr = np.array([0.01, 0.0, -0.02, 0.0, 0.001, 0.0])
+    frame = RobFrame(1012, "KUKA", rist, None, None, None, 3)
+    cycle = RsiCycle(2.5, frame, korr, 180.0, False)
+    payload = rsi_payload(cycle)
+    assert set(payload) == set(recorder_module._SCHEMAS["juggler.RsiCycle"]["required"])
+    no_delay = rsi_payload(cycle._replace(frame=RobFrame(1024, "", rist, *[None] * 4)))
+    assert no_delay["delay"] == -1  # the controller sends no <Delay>
+    assert rsi_payload(cycle._replace(frame=RobFrame(1036, "", None, *[None] * 4))) is None
+    rec, path = record_run(tmp_path, [("/rsi", cycle.t, payload), ("/rsi", 2.512, no_delay)])
+    assert (rec.stats.written, rec.stats.invalid) == (2, 0)
+    msgs = read_all(path)[2]
+    assert [m[0] for m in msgs] == ["/rsi", "/tf", "/rsi", "/tf"]
+    assert msgs[0][5] == {
+        "ipoc": 1012,
+        "rist": rist.tolist(),
+        "rkorr": korr.tolist(),
+        "reply_us": 180.0,
+        "late": False,
+        "delay": 3,
+    }
+    assert [msgs[1][5]["translation"][k] for k in "xyz"] == rist[:3].tolist()
 
 
 def test_full_disk_stops_recording_with_a_fault_and_a_new_run_retries(tmp_path, monkeypatch):

@@ -12,10 +12,12 @@ from core import Settings
 from core.safety import RacketSetpoint
 from hardware.rsi import (
     InProcessTransport,
+    RsiCycle,
     RsiResponder,
     RsiResponderProcess,
     SimKukaController,
     UdpTransport,
+    build_rob,
     build_sen,
     parse_rob,
     parse_robot_faults,
@@ -247,6 +249,98 @@ def test_responder_answers_the_spec_message_from_any_source_port():
         resp.stop()
 
 
+def _play_robot(address, cycle_ms: int, n: int, seed: int = 0):
+    """Be the robot for ``n`` cycles: send a ``<Rob>`` (RIst and RSol drifting from HOME),
+    wait for its reply. Returns ``[(RIst sent, parsed reply)]`` in order."""
+    rng = np.random.default_rng(seed)
+    start = np.array([*HOME, 0.0, 0.1, -0.05])
+    out = []
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as robot:
+        robot.bind(("127.0.0.1", 0))
+        robot.settimeout(2.0)
+        for k in range(n):
+            drift = np.concatenate([rng.normal(0.0, 2e-3, 3), rng.normal(0.0, 5e-3, 3)])
+            actual, commanded = start + drift, start + 0.5 * drift
+            data = build_rob(1000 + k * cycle_ms, actual, commanded, np.zeros(6), np.zeros(6), k)
+            robot.sendto(data, address)
+            reply, _ = robot.recvfrom(4096)
+            out.append((parse_rob(data).actual, parse_sen(reply)))
+    return out
+
+
+def _check_cycles(cycles: list, exchanged: list, cycle_ms: int, t_before: float) -> None:
+    """Each cycle handed out is the exchange as it went over the wire."""
+    assert len(cycles) == len(exchanged)
+    for k, (cycle, (rist, sen)) in enumerate(zip(cycles, exchanged, strict=True)):
+        assert isinstance(cycle, RsiCycle)
+        assert cycle.frame.ipoc == sen.ipoc == 1000 + k * cycle_ms
+        assert cycle.frame.delay == k
+        np.testing.assert_allclose(cycle.frame.actual, rist, rtol=0, atol=1e-12)
+        # the correction the reply carried (on the wire to 1e-4 mm / deg)
+        np.testing.assert_allclose(cycle.correction, sen.correction, rtol=0, atol=1e-6)
+        assert 0.0 <= cycle.reply_us < 2e6 and isinstance(cycle.late, bool)
+        assert cycle.late == (cycle.reply_us > cycle_ms * 1e3)
+        assert t_before <= cycle.t <= time.monotonic()
+    assert np.abs(np.array([c.correction for c in cycles])[:, :3]).max() > 0.01  # it moves
+    assert all(b.t >= a.t for a, b in zip(cycles, cycles[1:], strict=False))
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+def test_thread_responder_hands_out_each_cycle_with_the_correction_sent(mode):
+    s = _settings(cycle_ms=4, mode=mode)
+    resp = RsiResponder(s)
+    feed = resp.subscribe()
+    resp.start()
+    try:
+        resp.publish(RacketSetpoint(HOME + [0.02, -0.015, 0.03], 0.12, -0.04))
+        t_before = time.monotonic()
+        exchanged = _play_robot(resp.address, 4, 40)
+        assert _wait(lambda: len(feed) == 40)  # handed out right after each reply left
+        cycles = [feed.popleft() for _ in range(40)]
+    finally:
+        resp.stop()
+    _check_cycles(cycles, exchanged, 4, t_before)
+    assert max(c.reply_us for c in cycles) > 0.0  # measured, not a placeholder
+    assert resp.stats.late_replies == sum(c.late for c in cycles)
+
+
+def test_in_process_handle_hands_out_the_cycle_at_once():
+    s = _settings()
+    ctrl, link, resp = _batch(s)
+    feed = resp.subscribe()
+    resp.publish(RacketSetpoint(HOME + [0.0, 0.0, 0.02]))
+    for k in range(5):
+        reply = parse_sen(link.exchange(ctrl, k * 0.012))
+        cycle = feed.popleft()  # handed out by handle itself
+        assert not feed and cycle.frame.ipoc == reply.ipoc and cycle.t == k * 0.012
+        np.testing.assert_allclose(cycle.correction, reply.correction, rtol=0, atol=1e-6)
+        assert (cycle.reply_us, cycle.late) == (0.0, False)  # synchronous: no latency
+    assert resp.handle(b"<Rob", 1.0, ("in-process", 1)) is None and not feed  # malformed
+
+
+def test_process_responder_ring_carries_the_correction_and_reply_latency():
+    s = _settings(cycle_ms=4)
+    resp = RsiResponderProcess(s, UdpTransport("127.0.0.1", 0), realtime_priority=None)
+    resp.start()
+    try:
+        ring = resp.subscribe()
+        resp.publish(RacketSetpoint(HOME + [0.02, -0.015, 0.03], 0.12, -0.04))
+        time.sleep(0.05)  # the child takes the set-point before the first datagram
+        t_before = time.monotonic()
+        exchanged = _play_robot(resp.address, 4, 40)
+        assert _wait(lambda: len(ring) == 40)
+        cycles = [ring.popleft() for _ in range(40)]
+        with pytest.raises(IndexError):
+            ring.popleft()
+        stats = resp.stats
+    finally:
+        resp.stop()
+    _check_cycles(cycles, exchanged, 4, t_before)
+    assert max(c.reply_us for c in cycles) > 0.0
+    assert stats.late_replies == sum(c.late for c in cycles) and stats.cycles == 40
+    np.testing.assert_allclose(stats.last_actual, exchanged[-1][0], atol=1e-12)
+
+
 def test_process_responder_link_and_lifecycle():
     s = _settings(cycle_ms=4)
     resp = RsiResponderProcess(s, UdpTransport("127.0.0.1", 0))
@@ -264,8 +358,9 @@ def test_process_responder_link_and_lifecycle():
                 and np.allclose(resp.stats.last_actual[:3], target.position, atol=5e-4)
             )
         )
-        t, frame = frames.popleft()
-        assert frame.actual is not None and frame.ipoc > 0
+        cycle = frames.popleft()
+        assert isinstance(cycle, RsiCycle)
+        assert cycle.frame.actual is not None and cycle.frame.ipoc > 0
         assert resp.stats.command_t is not None and resp.stats.cycles > 10
         resp.estop("test stop")
         assert _wait(lambda: not ctrl.stats.running)

@@ -1,11 +1,15 @@
+import json
 import threading
 import time
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from pydantic import ValidationError
 
 from app.config import load_settings
+from app.recorder import _SCHEMAS
+from app.recordings import RecordingStore
 from app.runtime import Runtime
 from app.state import Mode, SystemState, TransitionRefused
 from core import Settings, Throw
@@ -192,3 +196,97 @@ def test_estop_stops_the_robot_and_reset_rearms_the_link():
         assert _wait(lambda: rt.state().mode is Mode.WAITING)
     finally:
         rt.stop()
+
+
+def _conforms(schema: dict, value) -> bool:
+    """``value`` against the subset of JSON Schema the recorder's schemas use."""
+    if "anyOf" in schema:
+        return any(_conforms(s, value) for s in schema["anyOf"])
+    if "enum" in schema and value not in schema["enum"]:
+        return False
+    kind = schema.get("type")
+    if kind == "object":
+        return (
+            isinstance(value, dict)
+            and set(schema.get("required", ())) <= value.keys()
+            and all(_conforms(schema["properties"][k], v) for k, v in value.items())
+        )
+    if kind == "array":
+        return (
+            isinstance(value, list)
+            and schema.get("minItems", 0) <= len(value) <= schema.get("maxItems", len(value))
+            and all(_conforms(schema.get("items", {}), v) for v in value)
+        )
+    checks = {
+        "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),
+        "number": lambda v: isinstance(v, int | float) and not isinstance(v, bool),
+        "boolean": lambda v: isinstance(v, bool),
+        "string": lambda v: isinstance(v, str),
+        "null": lambda v: v is None,
+    }
+    return kind is None or checks[kind](value)
+
+
+@pytest.mark.parametrize(("responder", "cycle_ms"), [("thread", 12), ("process", 4)])
+def test_a_live_run_records_every_rsi_cycle_and_the_racket_tf(tmp_path, responder, cycle_ms):
+    """The live rig's recording has one schema-valid /rsi message per RSI cycle answered
+    while armed, and the racket's /tf derived from each."""
+    rt = Runtime(
+        _settings(
+            **{
+                "recordings.enabled": True,
+                "recordings.dir": str(tmp_path),
+                "robot.rsi.responder": responder,
+                "robot.rsi.cycle_ms": cycle_ms,
+                "robot.rsi.realtime_priority": None,
+                "controller.apex_height_m": 0.5,
+            }
+        )
+    )
+    rt.start()
+    try:
+        rt.arm()
+        assert _wait(lambda: rt.state().mode is Mode.WAITING)
+        time.sleep(0.3)
+        rt.throw()  # a seeded human throw: the racket moves to meet it
+        _wait(lambda: rt.world.racket_hits >= 1, timeout=4.0)
+        rt.disarm()
+        stats = rt.recorder.stats
+    finally:
+        rt.stop()
+    assert stats.invalid == stats.dropped == stats.rejected == 0, stats.last_invalid
+    (info,) = RecordingStore(tmp_path).list()
+    with open(RecordingStore(tmp_path).path(info.id), "rb") as f:
+        msgs = [
+            (c.topic, s.name, m.log_time, json.loads(m.data))
+            for s, c, m in make_reader(f).iter_messages(log_time_order=False)
+        ]
+    rsi = [(t, p) for topic, _, t, p in msgs if topic == "/rsi"]
+    tfs = [(t, p) for topic, _, t, p in msgs if topic == "/tf"]
+    modes = [t for topic, _, t, _ in msgs if topic == "/mode"]
+    assert {name for topic, name, _, _ in msgs if topic == "/rsi"} == {"juggler.RsiCycle"}
+    schema = _SCHEMAS["juggler.RsiCycle"]
+    assert all(_conforms(schema, p) for _, p in rsi)
+    assert all(set(p) == set(schema["required"]) for _, p in rsi)
+
+    # every cycle answered while armed, once, in order, on the run's clock
+    ipoc = np.array([p["ipoc"] for _, p in rsi])
+    assert np.all(np.diff(ipoc) > 0) and np.all(np.diff(ipoc) % cycle_ms == 0)
+    span = (ipoc[-1] - ipoc[0]) // cycle_ms + 1
+    assert len(rsi) >= 0.9 * span and len(rsi) * cycle_ms * 1e-3 > 0.4
+    log_s = np.array([t for t, _ in rsi]) / 1e9
+    assert modes[0] / 1e9 - 0.1 <= log_s[0] and log_s[-1] <= modes[-1] / 1e9 + 0.1
+    assert np.all(np.diff(log_s) > 0)
+    assert np.all([p["reply_us"] >= 0.0 and p["delay"] >= 0 for _, p in rsi])
+    rist = np.array([p["rist"] for _, p in rsi])
+    np.testing.assert_allclose(rist[0, :3], rt.settings.work_zone.home_m, atol=5e-3)
+    rkorr = np.array([p["rkorr"] for _, p in rsi])
+    assert np.ptp(rkorr[:, 2]) > 0.01  # the racket was commanded to move, and the RIst followed
+    assert np.ptp(rist[:, 2]) > 0.01
+
+    # the racket frame, one transform per RSI cycle, at its time, from its RIst
+    assert len(tfs) == len(rsi)
+    for (t_tf, tf), (t_rsi, p) in zip(tfs, rsi, strict=True):
+        assert t_tf == t_rsi
+        assert (tf["parent_frame_id"], tf["child_frame_id"]) == ("world", "racket")
+        assert [tf["translation"][k] for k in "xyz"] == p["rist"][:3]

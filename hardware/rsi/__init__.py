@@ -17,7 +17,7 @@ from ._codec import (
     pose_to_mm_deg,
 )
 from ._experiment import DeadTimeResult, run_deadtime_batch, run_deadtime_live
-from ._responder import RsiResponder, RsiStats
+from ._responder import RsiCycle, RsiResponder, RsiStats
 from ._responder_process import FrameRing, RsiResponderProcess, open_responder
 from ._sim_controller import (
     CommandRecord,
@@ -36,6 +36,7 @@ __all__ = [
     "FrameRing",
     "InProcessTransport",
     "RobFrame",
+    "RsiCycle",
     "RsiProtocolError",
     "RsiResponder",
     "RsiResponderProcess",

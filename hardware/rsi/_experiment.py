@@ -63,10 +63,10 @@ class DeadTimeResult:
 
 
 def _drain(frames, into: list[tuple[int, float]]) -> None:
-    """Move every waiting ``(t, RobFrame)`` with an ``RIst`` into ``into`` as ``(IPOC, z)``."""
+    """Move every waiting ``RsiCycle`` with an ``RIst`` into ``into`` as ``(IPOC, z)``."""
     while True:
         try:
-            _, frame = frames.popleft()
+            frame = frames.popleft().frame
         except IndexError:
             return
         if frame.actual is not None:

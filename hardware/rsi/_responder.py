@@ -12,18 +12,43 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from core import Settings
 from core.safety import RacketSetpoint
 
-from ._codec import FloatArray, RobFrame, RsiProtocolError, build_sen, parse_rob, pose_to_mm_deg
+from ._codec import (
+    FloatArray,
+    RobFrame,
+    RsiProtocolError,
+    build_sen,
+    parse_rob,
+    pose_from_mm_deg,
+    pose_to_mm_deg,
+)
 from ._transport import InProcessTransport, UdpTransport
 
 log = logging.getLogger(__name__)
 
 _LATENCY_RING = 1 << 17  # ~9 min at 4 ms
+
+
+class RsiCycle(NamedTuple):
+    """One answered RSI exchange, as subscribers receive it (``subscribe()``).
+
+    ``t``: the datagram's arrival (monotonic s; the caller's time for ``handle``);
+    ``frame``: the robot's datagram (RIst in ``frame.actual``, m / rad); ``correction``: the
+    RKorr sent back, (6,) m / rad (unrounded; the wire carries it to 1e-4 mm / deg);
+    ``reply_us``: arrival → reply sent, µs, and ``late`` when that exceeded one cycle (live
+    UDP only: a synchronous ``handle`` answers in no time, 0.0 and False)."""
+
+    t: float
+    frame: RobFrame
+    correction: FloatArray
+    reply_us: float
+    late: bool
 
 
 @dataclass(frozen=True)
@@ -101,6 +126,7 @@ class RsiResponder:
         self._latency_us = np.zeros(_LATENCY_RING)
         self._latency_n = 0
         self._last_frame: RobFrame | None = None
+        self._answered: RsiCycle | None = None  # the cycle just answered, not yet handed out
         self._last_rx_t: float | None = None
         self._last_error: str | None = None
         self._command_t: float | None = None
@@ -119,9 +145,10 @@ class RsiResponder:
     def clear_estop(self) -> None:
         self._estop = None
 
-    def subscribe(self, maxlen: int = 4096) -> collections.deque:
-        """A deque receiving ``(t, RobFrame)`` for every valid datagram (oldest dropped when
-        full); read it with ``popleft()``. Append and popleft are atomic in CPython."""
+    def subscribe(self, maxlen: int = 4096) -> collections.deque[RsiCycle]:
+        """A deque receiving an ``RsiCycle`` for every datagram answered (oldest dropped when
+        full), after its reply left; read it with ``popleft()``. Append and popleft are atomic
+        in CPython."""
         q: collections.deque = collections.deque(maxlen=maxlen)
         self._subscribers = (*self._subscribers, q)
         return q
@@ -214,9 +241,10 @@ class RsiResponder:
                     log.exception("RSI responder: serving a datagram failed")
 
     def serve_one(self, data: bytes, addr: tuple[str, int], arrival_ns: int) -> None:
-        """Answer one UDP datagram that arrived at ``arrival_ns`` (``time.time_ns`` clock)."""
+        """Answer one UDP datagram that arrived at ``arrival_ns`` (``time.time_ns`` clock);
+        subscribers get the cycle once the reply is sent, with its measured latency."""
         t = time.monotonic() - max(0, time.time_ns() - arrival_ns) * 1e-9
-        reply = self.handle(data, t, addr)
+        reply = self._answer(data, t, addr)
         if reply is None:
             return
         assert isinstance(self.transport, UdpTransport)
@@ -224,13 +252,32 @@ class RsiResponder:
         latency_us = max(0, time.time_ns() - arrival_ns) * 1e-3
         self._latency_us[self._latency_n % _LATENCY_RING] = latency_us
         self._latency_n += 1
-        if latency_us > self.cycle_ms * 1e3:
+        late = latency_us > self.cycle_ms * 1e3
+        if late:
             self._late += 1
+        cycle = self._answered
+        if cycle is not None:
+            self._answered = None
+            self._hand_out(cycle._replace(reply_us=latency_us, late=late))
 
     # -- the hot path ------------------------------------------------------------------
     def handle(self, datagram: bytes, t: float, source: object = None) -> bytes | None:
         """Answer one robot datagram received at ``t`` (monotonic or virtual s) from
         ``source``; None when it cannot be answered (malformed). Never raises."""
+        reply = self._answer(datagram, t, source)
+        cycle = self._answered
+        if cycle is not None:
+            self._answered = None
+            self._hand_out(cycle)
+        return reply
+
+    def _hand_out(self, cycle: RsiCycle) -> None:
+        for q in self._subscribers:
+            q.append(cycle)
+
+    def _answer(self, datagram: bytes, t: float, source: object) -> bytes | None:
+        """``handle`` without handing the cycle to subscribers (left in ``_answered``)."""
+        self._answered = None
         try:
             frame = parse_rob(datagram)
         except RsiProtocolError as exc:
@@ -294,8 +341,8 @@ class RsiResponder:
             else:
                 correction = clipped
         reply = build_sen(frame.ipoc, correction, self.sen_type, self._estr())
-        for q in self._subscribers:
-            q.append((t, frame))
+        if self._subscribers:
+            self._answered = RsiCycle(t, frame, pose_from_mm_deg(correction), 0.0, False)
         return reply
 
     def _new_session(self, frame: RobFrame, source: object) -> None:

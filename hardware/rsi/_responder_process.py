@@ -6,8 +6,8 @@ than the 4 ms cycle), so replies go late; a process answers within a fraction of
 
 Parent and child share plain arrays (``multiprocessing.RawArray``), no locks, no pipes on the
 hot path: the set-point under a sequence counter (written by ``publish``, read by the child
-before each reply), the e-stop latch, the counters, the latency ring and a ring of received
-``RIst`` frames for subscribers.
+before each reply), the e-stop latch, the counters, the latency ring and a ring of answered
+cycles (``RIst``, the correction sent, the reply latency) for subscribers.
 """
 
 from __future__ import annotations
@@ -24,11 +24,13 @@ from core import Settings
 from core.safety import RacketSetpoint
 
 from ._codec import RobFrame
-from ._responder import _LATENCY_RING, RsiResponder, RsiStats
+from ._responder import _LATENCY_RING, RsiCycle, RsiResponder, RsiStats
 from ._transport import InProcessTransport, UdpTransport
 
 _FRAME_RING = 1 << 14  # ~65 s at 4 ms
-_FRAME_WIDTH = 10  # t, ipoc, delay (−1 = none), has_actual, actual (6)
+# t, ipoc, delay (−1 = none), has_actual, actual (6), correction sent (6), reply_us, late
+_FRAME_WIDTH = 18
+_R_T, _R_IPOC, _R_DELAY, _R_HAS, _R_ACTUAL, _R_KORR, _R_US, _R_LATE = 0, 1, 2, 3, 4, 10, 16, 17
 _ESTR_BYTES = 200
 # control block: seq, x, y, z, b, c, has_target, estop_seq, estop_on, stop
 _C_SEQ, _C_TARGET, _C_HAS, _C_ESTOP_SEQ, _C_ESTOP, _C_STOP = 0, 1, 6, 7, 8, 9
@@ -104,6 +106,7 @@ def _child(
     ready.close()
     seq = estop_seq = -1.0
     transport = responder.transport
+    answered = responder.subscribe(maxlen=4)  # serve_one hands out at most one cycle
     parent_pid = os.getppid()
     try:
         # a parent killed outright (kill -9) never sets STOP: leave with it, freeing the port
@@ -126,32 +129,39 @@ def _child(
             got = transport.receive(0.02)
             if got is None:
                 continue
-            before = responder._cycles
             responder.serve_one(*got)
-            _export(responder, counters, frames, shared, new_frame=responder._cycles != before)
+            cycle = answered.popleft() if answered else None
+            _export(responder, counters, frames, shared, cycle)
     finally:
         transport.close()
 
 
 def _export(
-    r: RsiResponder, counters: np.ndarray, frames: np.ndarray, shared: _Shared, new_frame: bool
+    r: RsiResponder,
+    counters: np.ndarray,
+    frames: np.ndarray,
+    shared: _Shared,
+    cycle: RsiCycle | None,
 ) -> None:
-    frame = r._last_frame
-    if new_frame and frame is not None:
+    if cycle is not None:
+        frame = cycle.frame
         n = int(counters[_K["frame_n"]])
         row = frames[n % _FRAME_RING]
-        row[0] = r._last_rx_t if r._last_rx_t is not None else np.nan
-        row[1] = frame.ipoc
-        row[2] = -1 if frame.delay is None else frame.delay
-        row[3] = frame.actual is not None
+        row[_R_T] = cycle.t
+        row[_R_IPOC] = frame.ipoc
+        row[_R_DELAY] = -1 if frame.delay is None else frame.delay
+        row[_R_HAS] = frame.actual is not None
         if frame.actual is not None:
-            row[4:10] = frame.actual
+            row[_R_ACTUAL:_R_KORR] = frame.actual
             counters[_K_ACTUAL : _K_ACTUAL + 6] = frame.actual
+        row[_R_KORR:_R_US] = cycle.correction
+        row[_R_US] = cycle.reply_us
+        row[_R_LATE] = cycle.late
         counters[_K["has_actual"]] = frame.actual is not None
-        counters[_K["delay"]] = row[2]
+        counters[_K["delay"]] = row[_R_DELAY]
         counters[_K["last_ipoc"]] = frame.ipoc
-        counters[_K["last_rx_t"]] = row[0]
-        counters[_K["frame_n"]] = n + 1
+        counters[_K["last_rx_t"]] = cycle.t
+        counters[_K["frame_n"]] = n + 1  # last: the row is complete before readers see it
     counters[_K["cycles"]] = r._cycles
     counters[_K["malformed"]] = r._malformed
     counters[_K["late"]] = r._late
@@ -168,8 +178,9 @@ def _export(
 
 
 class FrameRing:
-    """A subscriber's view of the child's frame ring: ``popleft()`` → ``(t, RobFrame)`` with
-    IPOC, ``RIst`` and ``Delay`` (IndexError when none is new), like the thread responder's deque."""
+    """A subscriber's view of the child's ring of answered cycles: ``popleft()`` → an
+    ``RsiCycle`` like the thread responder's deque gives (its ``frame`` carries IPOC, ``RIst``
+    and ``Delay`` only); IndexError when none is new."""
 
     def __init__(self, counters: np.ndarray, frames: np.ndarray) -> None:
         self._counters, self._frames = counters, frames
@@ -178,16 +189,19 @@ class FrameRing:
     def __len__(self) -> int:
         return int(self._counters[_K["frame_n"]]) - self._next
 
-    def popleft(self) -> tuple[float, RobFrame]:
+    def popleft(self) -> RsiCycle:
         newest = int(self._counters[_K["frame_n"]])
         if self._next >= newest:
             raise IndexError("no new frame")
         self._next = max(self._next, newest - _FRAME_RING + 1)  # overrun: skip the lost ones
         row = self._frames[self._next % _FRAME_RING].copy()
         self._next += 1
-        actual = row[4:10] if row[3] else None
-        delay = None if row[2] < 0 else int(row[2])
-        return float(row[0]), RobFrame(int(row[1]), "", actual, None, None, None, delay)
+        actual = row[_R_ACTUAL:_R_KORR] if row[_R_HAS] else None
+        delay = None if row[_R_DELAY] < 0 else int(row[_R_DELAY])
+        frame = RobFrame(int(row[_R_IPOC]), "", actual, None, None, None, delay)
+        return RsiCycle(
+            float(row[_R_T]), frame, row[_R_KORR:_R_US], float(row[_R_US]), bool(row[_R_LATE])
+        )
 
 
 class RsiResponderProcess:
@@ -303,7 +317,7 @@ class RsiResponderProcess:
         self._control[_C_ESTOP_SEQ] += 1.0
 
     def subscribe(self, maxlen: int = 0) -> FrameRing:
-        """Frames from now on (``maxlen`` is the shared ring's, fixed)."""
+        """Answered cycles from now on (``maxlen`` is the shared ring's, fixed)."""
         return FrameRing(self._counters, self._frames)
 
     def unsubscribe(self, ring: FrameRing) -> None:
