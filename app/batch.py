@@ -117,7 +117,7 @@ class BatchSim:
         while self._events and self._events[0][0] <= t_end:
             t, _, kind, payload = heapq.heappop(self._events)
             c0 = clock()
-            self.world.advance_to(t, self.robot.racket_pose_at)
+            self.world.advance_to(t, self.robot)
             self.clock.advance_to(t)
             c1 = clock()
             cost["world"] += c1 - c0
@@ -135,7 +135,7 @@ class BatchSim:
                 self.on_event(t)
             if stop is not None and stop():
                 return
-        self.world.advance_to(t_end, self.robot.racket_pose_at)
+        self.world.advance_to(t_end, self.robot)
         self.clock.advance_to(max(self.t, t_end))
 
     def close(self) -> None:

@@ -225,7 +225,7 @@ class Runtime:
         if not self.running:
             raise TransitionRefused("cannot throw: the loop is not running")
         with self._world_lock:
-            self.world.advance_to(self.now(), self.robot.racket_pose_at)
+            self.world.advance_to(self.now(), self.robot)
             return self.world.throw(throw)
 
     def inject_fault(self, spec: str) -> None:
@@ -262,7 +262,7 @@ class Runtime:
     def _ball_at(self, t: float) -> np.ndarray | None:
         """The cameras' view of the world at trigger time ``t``."""
         with self._world_lock:
-            self.world.advance_to(t, self.robot.racket_pose_at)
+            self.world.advance_to(t, self.robot)
             return None if self.world.state is None else self.world.state.copy()
 
     def _world_main(self) -> None:
@@ -271,7 +271,7 @@ class Runtime:
             try:
                 now = self.now()
                 with self._world_lock:
-                    self.world.advance_to(now, self.robot.racket_pose_at)
+                    self.world.advance_to(now, self.robot)
                     sim = self.settings.sim
                     if sim.auto_throw and self.world.state is None and now >= next_auto:
                         self.world.throw()

@@ -44,9 +44,9 @@ def _settings(cycle_ms: int = 12, mode: str = "absolute", timeout_cycles: int = 
 HOME = np.array(Settings().work_zone.home_m)
 
 
-def _batch(settings, faults=()):
+def _batch(settings, faults=(), encode=True):
     ctrl = SimKukaController(settings, np.random.default_rng(0), faults)
-    link = InProcessTransport()
+    link = InProcessTransport(encode=encode)
     resp = RsiResponder(settings, link)
     resp.start()
     return ctrl, link, resp
@@ -302,6 +302,40 @@ def test_thread_responder_hands_out_each_cycle_with_the_correction_sent(mode):
     _check_cycles(cycles, exchanged, 4, t_before)
     assert max(c.reply_us for c in cycles) > 0.0  # measured, not a placeholder
     assert resp.stats.late_replies == sum(c.late for c in cycles)
+
+
+@pytest.mark.parametrize("relative", [False, True])
+def test_decoded_in_process_exchange_moves_the_robot_as_the_encoded_one(relative):
+    """The batch default skips the XML both ways; the arm must move as over the codec (up to
+    the wire's 1e-4 mm / deg rounding), with the same counters, e-stop included."""
+    s = _settings(mode="relative" if relative else "absolute")
+    runs = []
+    for encode in (True, False):
+        ctrl, link, resp = _batch(s, faults=("udp-loss:0.05",), encode=encode)
+        feed = resp.subscribe()
+        poses = []
+        for k in range(120):
+            if k == 10:
+                resp.publish(RacketSetpoint(HOME + [0.03, -0.02, 0.04], 0.1, -0.05))
+            if k == 60:
+                resp.publish(RacketSetpoint(HOME + [-0.02, 0.01, 0.0]))
+            if k == 110:
+                resp.estop("test e-stop")
+            reply = link.exchange(ctrl, k * 0.012)
+            assert reply is None or isinstance(reply, bytes) == encode
+            poses.append(ctrl.racket_pose_at(k * 0.012)[:3, 3])
+        runs.append((np.array(poses), ctrl.stats, len(feed), resp.stats.cycles))
+    (p_enc, st_enc, n_enc, c_enc), (p_dec, st_dec, n_dec, c_dec) = runs
+    np.testing.assert_allclose(p_dec, p_enc, rtol=0, atol=1e-6)
+    assert np.ptp(p_enc[:, 2]) > 0.03  # it did move
+    assert st_dec.lost_replies == st_enc.lost_replies > 0
+    assert (st_dec.cycles, st_dec.delay, st_dec.stop_reason) == (
+        st_enc.cycles,
+        st_enc.delay,
+        st_enc.stop_reason,
+    )
+    assert not st_dec.running and "test e-stop" in st_dec.stop_reason
+    assert n_dec == n_enc == c_enc == c_dec
 
 
 def test_in_process_handle_hands_out_the_cycle_at_once():

@@ -5,6 +5,10 @@ acceleration ≤ ``a_max``), never past the goal in one step, the path bent side
 command's ``offset`` (most in mid-way: ``4 s (1 − s)`` of the distance covered). Rotation:
 each of A, B, C at ≤ ``w_max``. Integrated in ``substep`` steps; the caller splits the
 interval at command onsets, so a goal never changes inside a call.
+
+Every step's end is written to a history ring ``(N, 7)``: ``t, face centre (3), face
+normal (3)`` — the racket's path, which the simulated world reads for ball contact
+(:func:`track_window`) however far behind or ahead of the arm's own clock it runs.
 """
 
 from __future__ import annotations
@@ -32,10 +36,13 @@ def advance_motion(
     w_max: float,
     substep: float,
     peak: FloatArray,
-) -> float:
+    history: FloatArray,
+    written: int,
+) -> tuple[float, int]:
     """Move ``pose`` (6,) and ``vel`` (3,) in place from ``t0`` to ``t1`` s; returns the time
-    reached. ``dist0`` > 0 bends the path (the distance to the goal when it became the goal);
-    ``peak`` (2,) = (top speed, when) so far under this goal, updated in place."""
+    reached and the new count of history samples written. ``dist0`` > 0 bends the path (the
+    distance to the goal when it became the goal); ``peak`` (2,) = (top speed, when) so far
+    under this goal, updated in place."""
     px, py, pz = pose[0], pose[1], pose[2]
     vx, vy, vz = vel[0], vel[1], vel[2]
     a, b, c = pose[3], pose[4], pose[5]
@@ -72,9 +79,58 @@ def advance_motion(
         v = math.sqrt(vx * vx + vy * vy + vz * vz)
         if v > peak[0]:
             peak[0], peak[1] = v, tm
+        _record(history, written, tm, px, py, pz, a, b, c)
+        written += 1
     pose[0], pose[1], pose[2], pose[3], pose[4], pose[5] = px, py, pz, a, b, c
     vel[0], vel[1], vel[2] = vx, vy, vz
-    return tm
+    return tm, written
+
+
+@numba.njit(cache=True)
+def _record(history, written, t, px, py, pz, a, b, c):  # pragma: no cover - compiled
+    """Sample ``written`` of the ring: time, face centre and face normal ``R e_z``."""
+    row = history[written % history.shape[0]]
+    ca, sa = math.cos(a), math.sin(a)
+    cb, sb = math.cos(b), math.sin(b)
+    cc, sc = math.cos(c), math.sin(c)
+    row[0], row[1], row[2], row[3] = t, px, py, pz
+    row[4], row[5], row[6] = ca * sb * cc + sa * sc, sa * sb * cc - ca * sc, cb * cc
+
+
+@numba.njit(cache=True)
+def record_pose(history: FloatArray, written: int, t: float, pose: FloatArray) -> int:
+    """Write the pose (6,) at ``t`` as the next history sample; returns the new count."""
+    _record(history, written, t, pose[0], pose[1], pose[2], pose[3], pose[4], pose[5])
+    return written + 1
+
+
+@numba.njit(cache=True)
+def track_window(history: FloatArray, written: int, t0: float, t1: float) -> FloatArray:
+    """The history samples (M, 7) in time order from the last at or before ``t0`` (the
+    oldest kept if none) to the first at or after ``t1`` (the newest if none)."""
+    n = history.shape[0]
+    lo = max(0, written - n)
+    hi = written - 1
+    if written == 0:
+        return np.empty((0, 7))
+    # the last sample with t <= t0: binary search over the logical indices lo..hi
+    start = lo
+    if history[lo % n, 0] <= t0:
+        a, b = lo, hi
+        while a < b:
+            mid = (a + b + 1) // 2
+            if history[mid % n, 0] <= t0:
+                a = mid
+            else:
+                b = mid - 1
+        start = a
+    end = start
+    while end < hi and history[end % n, 0] < t1:
+        end += 1
+    out = np.empty((end - start + 1, 7))
+    for k in range(end - start + 1):
+        out[k] = history[(start + k) % n]
+    return out
 
 
 @numba.njit(cache=True)

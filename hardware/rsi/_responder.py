@@ -20,9 +20,11 @@ from core import Settings
 from core.safety import RacketSetpoint
 
 from ._codec import (
+    MAX_ESTR_CHARS,
     FloatArray,
     RobFrame,
     RsiProtocolError,
+    SenFrame,
     build_sen,
     parse_rob,
     pose_from_mm_deg,
@@ -275,6 +277,25 @@ class RsiResponder:
         for q in self._subscribers:
             q.append(cycle)
 
+    def handle_frame(self, frame: RobFrame, t: float, source: object = None) -> SenFrame | None:
+        """:meth:`handle` for an already decoded datagram, answered with the reply's content
+        (the in-process transport's path: no XML either way). Never raises."""
+        self._answered = None
+        correction = self._correction_or_hold(frame, t, source)
+        if correction is None:
+            return None
+        cycle = self._answered
+        if cycle is not None:
+            self._answered = None
+            self._hand_out(cycle)
+        estr = self._estr()
+        return SenFrame(
+            frame.ipoc,
+            self.sen_type,
+            pose_from_mm_deg(correction),
+            None if estr is None else estr[:MAX_ESTR_CHARS],
+        )
+
     def _answer(self, datagram: bytes, t: float, source: object) -> bytes | None:
         """``handle`` without handing the cycle to subscribers (left in ``_answered``)."""
         self._answered = None
@@ -284,24 +305,27 @@ class RsiResponder:
             self._malformed += 1
             self._last_error = str(exc)
             return None
+        correction = self._correction_or_hold(frame, t, source)
+        if correction is None:
+            return None
+        return build_sen(frame.ipoc, correction, self.sen_type, self._estr())
+
+    def _correction_or_hold(self, frame: RobFrame, t: float, source: object) -> FloatArray | None:
+        """The RKorr (6,) mm / deg answering ``frame``, None when it is not to be answered;
+        an internal failure holds (zero correction, or the last total) instead of raising."""
         try:
-            return self._reply(frame, t, source)
+            return self._correction(frame, t, source)
         except Exception as exc:  # the link must survive anything; count it and hold
             self._internal += 1
             self._last_error = f"internal: {type(exc).__name__}: {exc}"
             if self._internal <= 3:
                 log.exception("RSI responder: reply failed")
-            return build_sen(
-                frame.ipoc,
-                np.zeros(6) if self.relative else self._last_abs,
-                self.sen_type,
-                self._estr(),
-            )
+            return np.zeros(6) if self.relative else self._last_abs
 
     def _estr(self) -> str | None:
         return None if self._estop is None else f"Error: {self._estop}"
 
-    def _reply(self, frame: RobFrame, t: float, source: object) -> bytes | None:
+    def _correction(self, frame: RobFrame, t: float, source: object) -> FloatArray | None:
         last = self._last_frame
         if last is not None and source != self._source:
             if self._last_rx_t is not None and t - self._last_rx_t < self._handover_s:
@@ -340,10 +364,9 @@ class RsiResponder:
                 self._sent_total = current + correction
             else:
                 correction = clipped
-        reply = build_sen(frame.ipoc, correction, self.sen_type, self._estr())
         if self._subscribers:
             self._answered = RsiCycle(t, frame, pose_from_mm_deg(correction), 0.0, False)
-        return reply
+        return correction
 
     def _new_session(self, frame: RobFrame, source: object) -> None:
         self._source = source

@@ -26,14 +26,15 @@ import numpy as np
 from core import Settings
 from core.kinematics import HOME_JOINTS, nearest_inverse, racket_to_flange
 
-from ._codec import FloatArray, RsiProtocolError, build_rob, parse_sen
-from ._motion import advance_motion, pose_matrix
+from ._codec import FloatArray, RobFrame, RsiProtocolError, SenFrame, build_rob, parse_sen
+from ._motion import advance_motion, pose_matrix, record_pose, track_window
 from ._transport import Address, UdpTransport
 
 _SUBSTEP_S = 0.0005  # motion integration step
 _SPEED_SCATTER = 0.02  # relative per-command spread of the top speed (repeatability)
 _COMMAND_EPS = 1e-7  # m / rad: smaller changes of the commanded pose are not new commands
 _ZERO3 = np.zeros(3)
+_HISTORY = 8192  # motion steps kept for the racket's path (≥ 4 s at _SUBSTEP_S)
 
 
 @dataclass(frozen=True)
@@ -144,6 +145,8 @@ class SimKukaController:
         self._pose_solved = home.copy()  # the pose self._q belongs to
         self._vel = np.zeros(3)
         self._t_motion = 0.0
+        self._history = np.zeros((_HISTORY, 7))
+        self._written = record_pose(self._history, 0, 0.0, self._pose)
         self._ipoc = int(self.rng.integers(1_000_000_000, 4_000_000_000))
         self.session = 0
         self._thread: threading.Thread | None = None
@@ -202,6 +205,22 @@ class SimKukaController:
 
     def step(self, t: float) -> bytes | None:
         """The ``<Rob>`` datagram for the cycle at ``t`` s, or None once RSI has stopped."""
+        frame = self.step_frame(t)
+        if frame is None:
+            return None
+        assert frame.actual is not None and frame.commanded is not None
+        assert frame.joints is not None and frame.joint_setpoints is not None
+        return build_rob(
+            frame.ipoc,
+            frame.actual,
+            frame.commanded,
+            frame.joints,
+            frame.joint_setpoints,
+            frame.delay or 0,
+        )
+
+    def step_frame(self, t: float) -> RobFrame | None:
+        """:meth:`step` before encoding: what the ``<Rob>`` datagram carries, in SI."""
         with self._lock:
             if not self.running:
                 return None
@@ -222,54 +241,77 @@ class SimKukaController:
             self._cycles += 1
             self._ipoc += self.cycle_ms
             self._awaiting = (self._ipoc, t)
-            return build_rob(
-                self._ipoc, self._pose, self._commanded, self._q, self._q_cmd, self._delay
+            return RobFrame(
+                self._ipoc,
+                "KUKA",
+                self._pose.copy(),
+                self._commanded.copy(),
+                self._q.copy(),
+                self._q_cmd.copy(),
+                self._delay,
             )
 
     def receive(self, reply: bytes | None, t: float) -> None:
         """The PC's reply (None: nothing came) arriving at ``t`` s."""
         with self._lock:
-            if not self.running or reply is None:
+            if not self._delivered(reply):
                 return
-            if self.faults["udp-loss"] > 0.0 and self.rng.random() < self.faults["udp-loss"]:
-                self._lost += 1
-                return
+            assert reply is not None
             try:
                 sen = parse_sen(reply)
             except RsiProtocolError:
                 self._bad += 1
                 return
-            if sen.sen_type != self.sen_type:
-                self._bad += 1
-                return
-            if (
-                self._awaiting is None
-                or sen.ipoc != self._awaiting[0]
-                or t - self._awaiting[1] > self.cycle_s
-            ):
-                self._stale += 1
-                return
-            self._awaiting = None
-            self._consecutive = 0
-            if sen.estr is not None and sen.estr.startswith("Error:"):
-                self._halt(f"EStr: {sen.estr}")
-                return
-            total = sen.correction if not self.relative else self._total + sen.correction
-            over = np.abs(total) > self._limit + 1e-9
-            if over.any():
-                axis = "XYZABC"[int(np.argmax(over))]
-                self._halt(f"correction limit: total {axis} correction beyond the configured limit")
-                return
-            if np.max(np.abs(total - self._total)) <= _COMMAND_EPS:
-                return
-            self._total = total.copy()
-            commanded = self._start + total
-            q_cmd = self._joints_for(commanded, self._q_cmd)
-            if q_cmd is None:
-                self._halt("axis limit: commanded pose out of reach or beyond an axis limit")
-                return
-            self._commanded, self._q_cmd = commanded, q_cmd
-            self._schedule(commanded, t)
+            self._accept(sen, t)
+
+    def receive_frame(self, sen: SenFrame | None, t: float) -> None:
+        """:meth:`receive` after decoding: the reply's content, in SI."""
+        with self._lock:
+            if self._delivered(sen):
+                assert sen is not None
+                self._accept(sen, t)
+
+    def _delivered(self, reply: object) -> bool:
+        """A reply came while RSI runs and the udp-loss fault did not eat it."""
+        if not self.running or reply is None:
+            return False
+        if self.faults["udp-loss"] > 0.0 and self.rng.random() < self.faults["udp-loss"]:
+            self._lost += 1
+            return False
+        return True
+
+    def _accept(self, sen: SenFrame, t: float) -> None:
+        if sen.sen_type != self.sen_type:
+            self._bad += 1
+            return
+        if (
+            self._awaiting is None
+            or sen.ipoc != self._awaiting[0]
+            or t - self._awaiting[1] > self.cycle_s
+        ):
+            self._stale += 1
+            return
+        self._awaiting = None
+        self._consecutive = 0
+        if sen.estr is not None and sen.estr.startswith("Error:"):
+            self._halt(f"EStr: {sen.estr}")
+            return
+        total = sen.correction if not self.relative else self._total + sen.correction
+        over = np.abs(total) > self._limit + 1e-9
+        if over.any():
+            axis = "XYZABC"[int(np.argmax(over))]
+            self._halt(f"correction limit: total {axis} correction beyond the configured limit")
+            return
+        if np.max(np.abs(total - self._total)) <= _COMMAND_EPS:
+            return
+        self._total = total.copy()
+        commanded = self._start + total
+        q_cmd = self._joints_for(commanded, self._q_cmd)
+        if q_cmd is None:
+            self._halt("axis limit: commanded pose out of reach or beyond an axis limit")
+            return
+        self._commanded, self._q_cmd = commanded, q_cmd
+        self._schedule(commanded, t)
 
     def _schedule(self, target: FloatArray, t: float) -> None:
         r = self.settings.robot
@@ -312,11 +354,19 @@ class SimKukaController:
                     self._v_max * cmd.scale,
                     cmd.peak,
                 )
-            tm = advance_motion(
+            tm, self._written = advance_motion(
                 self._pose, self._vel, tm, t_stop, self._goal, offset, dist0, v_top,
-                self._a_max, self._w_max, _SUBSTEP_S, peak,
+                self._a_max, self._w_max, _SUBSTEP_S, peak, self._history, self._written,
             )  # fmt: skip
         self._t_motion = tm
+
+    def track(self, t0: float, t1: float) -> FloatArray:
+        """The racket's path over ``[t0, t1]`` s: samples (M, 7) of ``t, face centre (3),
+        face normal (3)`` (world frame) bracketing the interval, linear in between — the
+        simulated world's ``RacketTrack``. Moves the arm's own clock on to ``t1`` if behind."""
+        with self._lock:
+            self._advance(t1)
+            return track_window(self._history, self._written, t0, t1)
 
     def racket_pose_at(self, t: float) -> FloatArray:
         """``T_world_racket`` (4, 4) at ``t`` s (world frame), for ball–racket contact."""
@@ -349,6 +399,7 @@ class SimKukaController:
         self._stop.clear()
         with self._lock:
             self._t_motion = clock()
+            self._written = record_pose(self._history, self._written, self._t_motion, self._pose)
         self._thread = threading.Thread(
             target=self._run, args=(address, clock), name="sim-kuka", daemon=True
         )

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Protocol
 from ._codec import MAX_DATAGRAM_BYTES
 
 if TYPE_CHECKING:
+    from ._codec import RobFrame, SenFrame
     from ._sim_controller import SimKukaController
 
 Address = tuple[str, int]
@@ -24,6 +25,8 @@ _TIMESPEC = struct.Struct("@qq")
 
 class DatagramHandler(Protocol):
     def handle(self, datagram: bytes, t: float, source: object = None) -> bytes | None: ...
+
+    def handle_frame(self, frame: RobFrame, t: float, source: object = None) -> SenFrame | None: ...
 
 
 class UdpTransport:
@@ -98,9 +101,15 @@ class UdpTransport:
 
 class InProcessTransport:
     """Batch runs on virtual time: no sockets, no threads. The owner calls ``exchange`` once
-    per controller cycle; the responder answers synchronously."""
+    per controller cycle; the responder answers synchronously.
 
-    def __init__(self) -> None:
+    ``encode=False`` (the batch default) hands the decoded datagrams across — the same
+    responder and controller logic, without formatting and parsing XML twice a cycle (the
+    wire's 1e-4 mm / deg rounding is the only difference); ``encode=True`` goes through the
+    codec both ways, byte for byte what UDP would carry."""
+
+    def __init__(self, encode: bool = False) -> None:
+        self.encode = encode
         self._handler: DatagramHandler | None = None
 
     def attach(self, handler: DatagramHandler) -> None:
@@ -109,13 +118,23 @@ class InProcessTransport:
     def detach(self) -> None:
         self._handler = None
 
-    def exchange(self, controller: SimKukaController, t: float) -> bytes | None:
-        """One cycle at time ``t`` s: the controller's datagram, the reply, back to it."""
-        data = controller.step(t)
-        if data is None:
-            return None
-        if self._handler is None:
+    def exchange(self, controller: SimKukaController, t: float) -> object | None:
+        """One cycle at time ``t`` s: the controller's datagram, the reply, back to it.
+        Returns the reply (bytes when encoding, else its decoded ``SenFrame``) or None."""
+        handler = self._handler
+        if handler is None:
             raise RuntimeError("InProcessTransport: no responder attached (start() it first)")
-        reply = self._handler.handle(data, t, ("in-process", controller.session))
-        controller.receive(reply, t)
-        return reply
+        source = ("in-process", controller.session)
+        if self.encode:
+            data = controller.step(t)
+            if data is None:
+                return None
+            reply = handler.handle(data, t, source)
+            controller.receive(reply, t)
+            return reply
+        frame = controller.step_frame(t)
+        if frame is None:
+            return None
+        sen = handler.handle_frame(frame, t, source)
+        controller.receive_frame(sen, t)
+        return sen

@@ -1,7 +1,7 @@
 """The simulated rig: world (ball, racket contact, floor) and the fault specification."""
 
 from ._faults import FaultPlan, FaultSpecError, parse_faults
-from ._world import BallSnapshot, RacketHit, RacketPose, SimWorld
+from ._world import BallSnapshot, RacketHit, RacketPose, RacketTrack, SampledTrack, SimWorld
 
 __all__ = [
     "BallSnapshot",
@@ -9,6 +9,8 @@ __all__ = [
     "FaultSpecError",
     "RacketHit",
     "RacketPose",
+    "RacketTrack",
+    "SampledTrack",
     "SimWorld",
     "parse_faults",
 ]

@@ -22,27 +22,44 @@ NO_CONTACT, RACKET_CONTACT, FLOOR_CONTACT = 0, 1, 2
 
 
 @numba.njit(cache=True)
-def _racket_at(racket, tau, c, n):  # pragma: no cover - compiled
-    """Racket centre ``c`` and unit normal ``n`` at ``tau``, linear between the two poses."""
-    span = racket[1] - racket[0]
-    w = 0.0 if span <= 0.0 else min(1.0, max(0.0, (tau - racket[0]) / span))
+def _racket_at(path, m, tau, seg, c, n):  # pragma: no cover - compiled
+    """Racket centre ``c`` and unit normal ``n`` at ``tau`` on the path (M, 7) of ``m``
+    samples ``t, c (3), n (3)``, linear between samples and held beyond the ends; the search
+    starts at segment ``seg`` (times only move forward) and the segment used is returned."""
+    while seg < m - 2 and path[seg + 1, 0] < tau:
+        seg += 1
+    if m == 1:
+        w = 0.0
+    else:
+        span = path[seg + 1, 0] - path[seg, 0]
+        w = 0.0 if span <= 0.0 else min(1.0, max(0.0, (tau - path[seg, 0]) / span))
+    j = min(seg + 1, m - 1)
     for i in range(3):
-        c[i] = racket[2 + i] + w * (racket[8 + i] - racket[2 + i])
-        n[i] = racket[5 + i] + w * (racket[11 + i] - racket[5 + i])
+        c[i] = path[seg, 1 + i] + w * (path[j, 1 + i] - path[seg, 1 + i])
+        n[i] = path[seg, 4 + i] + w * (path[j, 4 + i] - path[seg, 4 + i])
     norm = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
     for i in range(3):
         n[i] /= norm
+    return seg
+
+
+@numba.njit(cache=True)
+def _segment_velocity(path, m, seg, u):  # pragma: no cover - compiled
+    """The racket centre's velocity (3,) on segment ``seg`` (zero when held)."""
+    span = path[seg + 1, 0] - path[seg, 0] if seg < m - 1 else 0.0
+    for i in range(3):
+        u[i] = (path[seg + 1, 1 + i] - path[seg, 1 + i]) / span if span > 0.0 else 0.0
 
 
 @numba.njit(cache=True)
 def advance_ball(
-    s, t, t_end, h, kd, km, g, r, racket, contact, event
+    s, t, t_end, h, kd, km, g, r, path, racket_radius, contact, event
 ):  # pragma: no cover - compiled
     """Integrate ``s`` (9,) in place from ``t`` towards ``t_end`` in RK4 steps ≤ ``h``, stopping
     right after the first contact.
 
-    ``racket`` (15,): ``t_a, t_b, c_a (3), n_a (3), c_b (3), n_b (3), radius`` — the racket
-    face moves linearly from pose a to pose b; radius ≤ 0 means no racket.
+    ``path`` (M, 7): the racket face ``t, centre (3), normal (3)`` over the interval, linear
+    between samples; no racket when M = 0 or ``racket_radius`` ≤ 0.
     ``contact`` (4,): ``e_racket, μ_racket, e_floor, μ_floor``.
     Returns ``(t_reached, code)`` with code NO_CONTACT, RACKET_CONTACT or FLOOR_CONTACT; at a
     contact ``event`` (9,) gets the ball's position, velocity before and velocity after.
@@ -51,18 +68,16 @@ def advance_ball(
         return t, 0
     steps = int(math.ceil((t_end - t) / h - 1e-9))
     hh = (t_end - t) / steps
-    span = racket[1] - racket[0]
+    m = path.shape[0]
     u = np.zeros(3)
-    if span > 0.0:
-        for i in range(3):
-            u[i] = (racket[8 + i] - racket[2 + i]) / span
     c = np.empty(3)
     n = np.empty(3)
     floor_n = np.array([0.0, 0.0, 1.0])
     still = np.zeros(3)
     prev = s.copy()
     k = SHELL_INERTIA
-    has_racket = racket[14] > 0.0
+    has_racket = racket_radius > 0.0 and m > 0
+    seg = 0
     for step in range(steps):
         t_prev = t + step * hh
         t_next = t_prev + hh
@@ -80,23 +95,24 @@ def advance_ball(
             _rk4_step(s, s, (1.0 - f) * hh, kd, km, g)
             return t_next, 2
         if has_racket:
-            _racket_at(racket, t_prev, c, n)
+            seg = _racket_at(path, m, t_prev, seg, c, n)
             d_prev = (
                 (prev[0] - c[0]) * n[0] + (prev[1] - c[1]) * n[1] + (prev[2] - c[2]) * n[2]
             ) - r
-            _racket_at(racket, t_next, c, n)
+            _racket_at(path, m, t_next, seg, c, n)
             d_next = (s[0] - c[0]) * n[0] + (s[1] - c[1]) * n[1] + (s[2] - c[2]) * n[2] - r
             if d_prev >= 0.0 and d_next < 0.0:
                 f = d_prev / (d_prev - d_next)
                 tc = s.copy()
                 s[:] = prev
                 _rk4_step(s, s, f * hh, kd, km, g)
-                _racket_at(racket, t_prev + f * hh, c, n)
+                hit_seg = _racket_at(path, m, t_prev + f * hh, seg, c, n)
+                _segment_velocity(path, m, hit_seg, u)
                 dx, dy, dz = s[0] - c[0], s[1] - c[1], s[2] - c[2]
                 along = dx * n[0] + dy * n[1] + dz * n[2]
                 lx, ly, lz = dx - along * n[0], dy - along * n[1], dz - along * n[2]
                 event[0:6] = s[0:6]
-                if lx * lx + ly * ly + lz * lz <= racket[14] ** 2 and contact_impulse(
+                if lx * lx + ly * ly + lz * lz <= racket_radius**2 and contact_impulse(
                     s, n, u, contact[0], contact[1], r, k
                 ):
                     event[6:9] = s[3:6]

@@ -1,13 +1,16 @@
 """The simulated world: one ball flying under drag + Magnus, the moving racket, the floor.
 
 No threads or clocks: the owner advances it to a time (wall clock live, virtual in batch),
-handing it the racket's pose as a function of time (from the simulated robot).
+handing it the racket's path over the interval (a ``RacketTrack``: the simulated robot's
+recorded motion, or any pose function sampled by :class:`SampledTrack`).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -20,10 +23,33 @@ FloatArray = npt.NDArray[np.float64]
 RacketPose = Callable[[float], FloatArray]
 """``racket_at(t) -> T_world_racket`` (4, 4): racket face centre and normal (its z axis)."""
 
+
+class RacketTrack(Protocol):
+    def track(self, t0: float, t1: float) -> FloatArray:
+        """The racket face over ``[t0, t1]``: samples (M, 7) ``t, centre (3), normal (3)``
+        in time order bracketing the interval, linear in between."""
+        ...
+
+
+class SampledTrack:
+    """A ``RacketTrack`` from a pose function, sampled every ``step_s``."""
+
+    def __init__(self, racket_at: RacketPose, step_s: float = 0.002) -> None:
+        self.racket_at = racket_at
+        self.step_s = step_s
+
+    def track(self, t0: float, t1: float) -> FloatArray:
+        k = max(1, math.ceil((t1 - t0) / self.step_s - 1e-9))
+        out = np.empty((k + 1, 7))
+        for i, tau in enumerate(np.linspace(t0, t1, k + 1)):
+            T = self.racket_at(float(tau))
+            out[i, 0], out[i, 1:4], out[i, 4:7] = tau, T[:3, 3], T[:3, 2]
+        return out
+
+
+_NO_TRACK = np.empty((0, 7))
 REST_SPEED_M_S = 0.3  # a floor rebound slower than this leaves the ball lying: out of play
 ARENA_HALF_WIDTH_M = 8.0
-NEAR_RACKET_M = 0.25  # closer than this above the racket, sample its pose finely
-RACKET_SAMPLE_S = 0.002
 
 
 @dataclass(frozen=True)
@@ -70,10 +96,8 @@ class SimWorld:
         self.floor_hits = 0
         self.racket_hits = 0
         self.hits: list[RacketHit] = []
-        self._racket = np.zeros(15)
         self._contact = np.zeros(4)
         self._event = np.zeros(9)
-        self._pose_cache: tuple[float, FloatArray] | None = None
         self._next_restitution = self._draw_restitution()
 
     def _draw_restitution(self) -> float:
@@ -115,36 +139,23 @@ class SimWorld:
         hits, self.hits = self.hits, []
         return hits
 
-    def advance_to(self, t: float, racket_at: RacketPose | None = None) -> None:
-        """Integrate the ball from ``self.t`` to ``t`` with the racket at ``racket_at(τ)``
-        (no racket if None), the racket moving linearly between the poses sampled."""
+    def advance_to(self, t: float, racket: RacketTrack | RacketPose | None = None) -> None:
+        """Integrate the ball from ``self.t`` to ``t`` with the racket on ``racket``'s path
+        (a ``RacketTrack``, or a pose function sampled every 2 ms; None: no racket)."""
         if self.state is None or t <= self.t:
             self.t = max(self.t, t)
             return
-        if racket_at is None:
-            self._racket[14] = 0.0
-            self._advance(t)
-            return
-        while self.state is not None and self.t < t - 1e-12:
-            t_next = t
-            # the pose at the end of the last piece is the pose at its start: ask once
-            cached = self._pose_cache
-            T_a = cached[1] if cached is not None and cached[0] == self.t else racket_at(self.t)
-            dt = t - self.t
-            reach = abs(self.state[5]) * dt + 0.5 * self.model.gravity * dt * dt
-            if self.state[2] - T_a[2, 3] < NEAR_RACKET_M + reach:
-                t_next = min(t, self.t + RACKET_SAMPLE_S)
-            T_b = racket_at(t_next)
-            self._pose_cache = (t_next, T_b)
-            r = self._racket
-            r[0], r[1] = self.t, t_next
-            r[2:5], r[5:8] = T_a[:3, 3], T_a[:3, 2]
-            r[8:11], r[11:14] = T_b[:3, 3], T_b[:3, 2]
-            r[14] = self.settings.robot.racket_radius_m
-            self._advance(t_next)
+        if racket is None:
+            path = _NO_TRACK
+        elif hasattr(racket, "track"):
+            path = racket.track(self.t, t)
+        else:
+            path = SampledTrack(racket).track(self.t, t)
+        self._advance(t, np.ascontiguousarray(path, dtype=np.float64))
 
-    def _advance(self, t: float) -> None:
+    def _advance(self, t: float, path: FloatArray) -> None:
         sim, r = self.settings.sim, self.settings.ball.radius_m
+        radius = self.settings.robot.racket_radius_m
         c = self._contact
         c[1], c[2], c[3] = sim.racket_friction, sim.floor_restitution, sim.racket_friction
         while self.state is not None and self.t < t - 1e-12:
@@ -156,7 +167,8 @@ class SimWorld:
                 sim.world_step_s,
                 *self.model.params,
                 r,
-                self._racket,
+                path,
+                radius,
                 c,
                 self._event,
             )
