@@ -2,10 +2,10 @@
 
 Events: camera triggers (60 Hz), RSI cycles (12 or 4 ms, the simulated controller's own
 clock), and frame results that become available ``sim.frame_latency_s`` after their
-trigger (the live loop's measured transfer + processing time). Between events the world is
-integrated (≤ 1 ms steps, numba) with the racket where the simulated robot has it. The RSI
-exchange goes through the in-process transport: the same codec, responder and controller
-model as live, without sockets or threads.
+trigger (the live loop's measured transfer + processing time). At each trigger the world is
+integrated up to it (≤ 1 ms steps, numba) with the racket on the path the simulated robot
+recorded meanwhile. The RSI exchange goes through the in-process transport: the same
+responder and controller model as live, without sockets, threads or (by default) XML.
 
 Two camera paths: fast (default) projects the true ball into both cameras with the rig's
 pixel noise and triangulates those centres (``StereoPipeline.from_pixels``); ``rendered``
@@ -108,6 +108,8 @@ class BatchSim:
         return self.clock.now()
 
     def throw(self, throw: Throw | None = None) -> Throw:
+        """Release a ball now (the world is brought up to now first)."""
+        self.world.advance_to(self.t, self.robot)
         return self.world.throw(throw)
 
     def run_until(self, t_end: float, stop: Callable[[], bool] | None = None) -> None:
@@ -116,12 +118,14 @@ class BatchSim:
         clock = time.perf_counter
         while self._events and self._events[0][0] <= t_end:
             t, _, kind, payload = heapq.heappop(self._events)
-            c0 = clock()
-            self.world.advance_to(t, self.robot)
             self.clock.advance_to(t)
             c1 = clock()
-            cost["world"] += c1 - c0
             if kind == _CAMERA:
+                # only the cameras look at the world: integrate it up to each trigger, the
+                # racket on the path the arm recorded meanwhile
+                self.world.advance_to(t, self.robot)
+                c0, c1 = c1, clock()
+                cost["world"] += c1 - c0
                 self._camera(t)
                 cost["camera"] += clock() - c1
             elif kind == _FRAME:

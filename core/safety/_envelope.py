@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from .._frames import bc_to_normal
 from ..kinematics import HOME_JOINTS, nearest_inverse, racket_to_flange
 from ..settings import Settings
 from ._setpoint import FloatArray, RacketSetpoint
@@ -79,10 +80,10 @@ class SafetyEnvelope:
         return out
 
     def _clamp_tilt(self, b: float, c: float, refusals: list[str]) -> tuple[float, float]:
-        n = RacketSetpoint(np.zeros(3), b, c).normal
-        tilt = math.acos(max(-1.0, min(1.0, n[2])))
+        tilt = math.acos(max(-1.0, min(1.0, math.cos(b) * math.cos(c))))  # n_z = cos B cos C
         if tilt <= self.max_tilt:
             return b, c
+        n = bc_to_normal(b, c)
         horizontal = n[:2] / np.linalg.norm(n[:2])
         n_new = np.array([*(math.sin(self.max_tilt) * horizontal), math.cos(self.max_tilt)])
         refusals.append(

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from .._frames import abc_to_matrix, bc_to_normal, normal_to_bc
+from .._frames import bc_to_normal, normal_to_bc
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -71,11 +71,17 @@ class RacketSetpoint:
         return math.acos(max(-1.0, min(1.0, math.cos(self.b) * math.cos(self.c))))
 
     def pose(self) -> FloatArray:
-        """``T_world_racket`` (4, 4) with A = 0."""
-        T = np.eye(4)
-        T[:3, :3] = abc_to_matrix(0.0, self.b, self.c)
-        T[:3, 3] = self.position
-        return T
+        """``T_world_racket`` (4, 4) with A = 0: ``R = Ry(B) Rx(C)``."""
+        cb, sb, cc, sc = math.cos(self.b), math.sin(self.b), math.cos(self.c), math.sin(self.c)
+        x, y, z = self.position
+        return np.array(
+            [
+                [cb, sb * sc, sb * cc, x],
+                [0.0, cc, -sc, y],
+                [-sb, cb * sc, cb * cc, z],
+                [0.0, 0.0, 0.0, 1.0],
+            ]
+        )
 
     def as_array(self) -> FloatArray:
         """(5,) x, y, z m, B, C rad (the ``SystemState.setpoint`` layout)."""

@@ -116,6 +116,7 @@ class RsiResponder:
         # per-session state (touched only by the serving thread)
         self._source: object = None
         self._start_mm_deg: FloatArray | None = None
+        self._target_total: tuple[FloatArray, bool] | None = None
         self._sent_total = np.zeros(6)
         self._last_abs = np.zeros(6)
         self._last_target_sent: RacketSetpoint | None = None
@@ -347,11 +348,16 @@ class RsiResponder:
                 self._last_target_sent = target
                 self._command_t = t
                 self._command_ipoc = frame.ipoc
-            wanted = pose_to_mm_deg(np.array([*target.position, 0.0, target.b, target.c]))
-            total = wanted - self._start_mm_deg
-            total[3:] = (total[3:] + 180.0) % 360.0 - 180.0
-            clipped = np.clip(total, -self._limit, self._limit)
-            if not np.array_equal(clipped, total):
+                self._target_total = None
+            if self._target_total is None:  # once per set-point and session
+                wanted = pose_to_mm_deg(np.array([*target.position, 0.0, target.b, target.c]))
+                total = wanted - self._start_mm_deg
+                total[3:] = (total[3:] + 180.0) % 360.0 - 180.0
+                clipped = np.clip(total, -self._limit, self._limit)
+                clipped.setflags(write=False)
+                self._target_total = (clipped, not np.array_equal(clipped, total))
+            clipped, was_clamped = self._target_total
+            if was_clamped:
                 self._clamped += 1
             self._last_abs = clipped
             if self.relative:
@@ -373,6 +379,7 @@ class RsiResponder:
         self._sessions += 1
         start = frame.commanded if frame.commanded is not None else frame.actual
         self._start_mm_deg = None if start is None else pose_to_mm_deg(start)
+        self._target_total = None  # (clipped total, clamped) of the current set-point
         self._sent_total = np.zeros(6)
         self._last_abs = np.zeros(6)
         if self._sessions > 1:

@@ -126,6 +126,7 @@ class SimKukaController:
             3 * [rsi.max_total_correction_mm * 1e-3]
             + 3 * [math.radians(rsi.max_total_correction_deg)]
         )
+        self._limits = tuple((self._limit + 1e-9).tolist())
         self.tool_offset_m = r.tool_offset_m
         self._a_max = r.max_accel_m_s2
         self._w_max = math.radians(r.max_angular_speed_deg_s)
@@ -297,12 +298,15 @@ class SimKukaController:
             self._halt(f"EStr: {sen.estr}")
             return
         total = sen.correction if not self.relative else self._total + sen.correction
-        over = np.abs(total) > self._limit + 1e-9
-        if over.any():
-            axis = "XYZABC"[int(np.argmax(over))]
-            self._halt(f"correction limit: total {axis} correction beyond the configured limit")
-            return
-        if np.max(np.abs(total - self._total)) <= _COMMAND_EPS:
+        values = total.tolist()  # plain floats: six comparisons, not six array operations
+        for name, v, limit in zip("XYZABC", values, self._limits, strict=True):
+            if abs(v) > limit:
+                self._halt(f"correction limit: total {name} correction beyond the configured limit")
+                return
+        if (
+            max(abs(a - b) for a, b in zip(values, self._total.tolist(), strict=True))
+            <= _COMMAND_EPS
+        ):
             return
         self._total = total.copy()
         commanded = self._start + total
