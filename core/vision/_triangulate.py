@@ -1,5 +1,5 @@
-"""Triangulation of one point seen by two cameras: DLT, then Gauss-Newton on the
-reprojection error, with the first-order covariance of the result.
+"""Triangulation of one point seen by two cameras: the rays' midpoint, then Gauss-Newton on
+the reprojection error, with the first-order covariance of the result.
 
 Inputs are *undistorted normalised* coordinates (``x = X/Z, y = Y/Z`` in each camera);
 errors are weighted by the focal lengths so residuals and the covariance are in pixels.
@@ -36,40 +36,88 @@ def _reprojection(p, P, fx, fy, xm, ym, r, J, row):  # pragma: no cover - compil
 
 
 @numba.njit(cache=True)
+def _inverse3(a, out):  # pragma: no cover - compiled
+    """``out`` = inverse of the symmetric (3, 3) ``a`` (adjugate); False if singular."""
+    c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[1, 2]
+    c01 = a[0, 2] * a[1, 2] - a[0, 1] * a[2, 2]
+    c02 = a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]
+    det = a[0, 0] * c00 + a[0, 1] * c01 + a[0, 2] * c02
+    if det == 0.0 or not np.isfinite(det):
+        return False
+    out[0, 0], out[0, 1], out[0, 2] = c00 / det, c01 / det, c02 / det
+    out[1, 1] = (a[0, 0] * a[2, 2] - a[0, 2] * a[0, 2]) / det
+    out[1, 2] = (a[0, 2] * a[0, 1] - a[0, 0] * a[1, 2]) / det
+    out[2, 2] = (a[0, 0] * a[1, 1] - a[0, 1] * a[0, 1]) / det
+    out[1, 0], out[2, 0], out[2, 1] = out[0, 1], out[0, 2], out[1, 2]
+    return True
+
+
+@numba.njit(cache=True)
+def _midpoint(xl, xr, Pl, Pr, p):  # pragma: no cover - compiled
+    """The start for refinement: midpoint of the two rays' closest points (``P = [R | t]``,
+    centre ``−Rᵀt``, direction ``Rᵀ (x, y, 1)``). False when the rays are parallel."""
+    cl = np.empty(3)
+    cr = np.empty(3)
+    dl = np.empty(3)
+    dr = np.empty(3)
+    for k in range(3):
+        cl[k] = -(Pl[0, k] * Pl[0, 3] + Pl[1, k] * Pl[1, 3] + Pl[2, k] * Pl[2, 3])
+        cr[k] = -(Pr[0, k] * Pr[0, 3] + Pr[1, k] * Pr[1, 3] + Pr[2, k] * Pr[2, 3])
+        dl[k] = Pl[0, k] * xl[0] + Pl[1, k] * xl[1] + Pl[2, k]
+        dr[k] = Pr[0, k] * xr[0] + Pr[1, k] * xr[1] + Pr[2, k]
+    # minimise |cl + s dl − (cr + u dr)|²: [dl·dl  −dl·dr; dl·dr  −dr·dr] (s, u) = (w·dl, w·dr)
+    w0, w1, w2 = cr[0] - cl[0], cr[1] - cl[1], cr[2] - cl[2]
+    a = dl[0] * dl[0] + dl[1] * dl[1] + dl[2] * dl[2]
+    b = dl[0] * dr[0] + dl[1] * dr[1] + dl[2] * dr[2]
+    c = dr[0] * dr[0] + dr[1] * dr[1] + dr[2] * dr[2]
+    d = w0 * dl[0] + w1 * dl[1] + w2 * dl[2]
+    e = w0 * dr[0] + w1 * dr[1] + w2 * dr[2]
+    den = a * c - b * b
+    if den <= 1e-12 * a * c:
+        return False
+    s = (d * c - b * e) / den
+    u = (b * d - a * e) / den
+    for k in range(3):
+        p[k] = 0.5 * (cl[k] + s * dl[k] + cr[k] + u * dr[k])
+    return True
+
+
+@numba.njit(cache=True)
 def _triangulate(xl, xr, Pl, Pr, fl, fr, iterations, p_out, cov_out):  # pragma: no cover
     """Returns the per-camera residual norm (pixels, the larger one), or -1 if the point
-    is not in front of both cameras."""
-    A = np.empty((4, 4))
-    for k in range(4):
-        A[0, k] = xl[0] * Pl[2, k] - Pl[0, k]
-        A[1, k] = xl[1] * Pl[2, k] - Pl[1, k]
-        A[2, k] = xr[0] * Pr[2, k] - Pr[0, k]
-        A[3, k] = xr[1] * Pr[2, k] - Pr[1, k]
-    _u, _s, vt = np.linalg.svd(A)
-    w = vt[3, 3]
-    if w == 0.0:
+    is not in front of both cameras (or the rays are parallel)."""
+    p = np.empty(3)
+    if not _midpoint(xl, xr, Pl, Pr, p):
         return -1.0
-    p = np.array([vt[3, 0] / w, vt[3, 1] / w, vt[3, 2] / w])
     r = np.empty(4)
     J = np.empty((4, 3))
     JtJ = np.empty((3, 3))
-    for _ in range(iterations + 1):
+    inv = np.empty((3, 3))
+    g = np.empty(3)
+    converged = False
+    for it in range(iterations + 1):
         zl = _reprojection(p, Pl, fl[0], fl[1], xl[0], xl[1], r, J, 0)
         zr = _reprojection(p, Pr, fr[0], fr[1], xr[0], xr[1], r, J, 2)
         if zl <= 0.0 or zr <= 0.0:
             return -1.0
-        JtJ[:, :] = J.T @ J
-        if _ == iterations:
-            break
-        step = np.linalg.solve(JtJ, J.T @ r)
-        p -= step
-        if abs(step[0]) + abs(step[1]) + abs(step[2]) < 1e-12:
-            zl = _reprojection(p, Pl, fl[0], fl[1], xl[0], xl[1], r, J, 0)
-            zr = _reprojection(p, Pr, fr[0], fr[1], xr[0], xr[1], r, J, 2)
-            JtJ[:, :] = J.T @ J
-            break
+        for i in range(3):
+            g[i] = J[0, i] * r[0] + J[1, i] * r[1] + J[2, i] * r[2] + J[3, i] * r[3]
+            for j in range(3):
+                JtJ[i, j] = (
+                    J[0, i] * J[0, j] + J[1, i] * J[1, j] + J[2, i] * J[2, j] + J[3, i] * J[3, j]
+                )
+        if not _inverse3(JtJ, inv):
+            return -1.0
+        if it == iterations or converged:
+            break  # the residual, J and the covariance are those at p
+        step_norm = 0.0
+        for i in range(3):
+            step = inv[i, 0] * g[0] + inv[i, 1] * g[1] + inv[i, 2] * g[2]
+            p[i] -= step
+            step_norm += abs(step)
+        converged = step_norm < 1e-12
     p_out[:] = p
-    cov_out[:, :] = np.linalg.inv(JtJ)
+    cov_out[:, :] = inv
     return max(np.sqrt(r[0] ** 2 + r[1] ** 2), np.sqrt(r[2] ** 2 + r[3] ** 2))
 
 
