@@ -13,6 +13,7 @@ Nothing in here blocks: the recorder only queues.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -200,6 +201,8 @@ class ControlLoop:
         self.t = 0.0
         self.frames = 0
         self.errors = 0
+        self._dirty = True  # something may have changed the set-point since the last tick
+        self._quiet_until = -math.inf  # ... or nothing did, and nothing will before this
 
     def warm_up(self) -> None:
         """Run a synthetic flight through a throwaway controller, so the first real ball
@@ -262,6 +265,7 @@ class ControlLoop:
     def configure(self, settings: Settings, t: float) -> None:
         """New settings between frames (operator parameters)."""
         self.settings = settings
+        self._dirty = True
         self.juggler.configure(settings)
         self.record("/params", t, {"params": params_from_settings(settings).model_dump()})
 
@@ -318,6 +322,12 @@ class ControlLoop:
                 self._set_mode(t, Mode.DISARMED, f"watchdog: {why}")
             elif self.mode is Mode.ARMED:
                 self._set_mode(t, Mode.WAITING, "link up, waiting for a throw")
+        if not self._dirty and t < self._quiet_until:
+            # no frame, command or mode change since the last tick, which the envelope let
+            # through unchanged, and no stroke command due: the set-point stands
+            self.link.publish(self.setpoint)
+            return self.setpoint
+        self._dirty = False
         self._sync_phase(t)
         requested = None
         if self.armed:
@@ -337,6 +347,12 @@ class ControlLoop:
             self._passed = requested if requested is not None and setpoint == requested else None
         self.setpoint = setpoint
         self.link.publish(setpoint)
+        settled = self._passed is not None or not self.armed
+        if settled and not self._dirty:
+            change = self.juggler.next_change(t) if self.armed else None
+            self._quiet_until = math.inf if change is None else change
+        else:
+            self._quiet_until = -math.inf
         return setpoint
 
     def next_change(self, t: float) -> float | None:
@@ -346,6 +362,7 @@ class ControlLoop:
     # -- internals ------------------------------------------------------------------------
     def _process(self, t: float, m: StereoMeasurement | None, t0: float, now: float) -> None:
         self.frames += 1
+        self._dirty = True
         self.t = max(self.t, t)
         self.watchdog.feed("camera", t)
         self.measurement = m
@@ -414,6 +431,7 @@ class ControlLoop:
     def _set_mode(self, t: float, mode: Mode, reason: str) -> None:
         if mode is self.mode:
             return
+        self._dirty = True
         log.debug("%.3f s: mode %s → %s (%s)", t, self.mode.value, mode.value, reason)
         self.mode = mode
         self.mode_reason = reason

@@ -196,9 +196,19 @@ def nearest_inverse(
         np.ascontiguousarray(T_base_flange, dtype=np.float64), float(q_ref[3]), sols
     )
     out = np.empty(6)
-    if not _nearest_kernel(sols, k, q_ref, JOINT_LOWER + margin_rad, JOINT_UPPER - margin_rad, out):
+    lo, hi = _limits(float(margin_rad))
+    if not _nearest_kernel(sols, k, q_ref, lo, hi, out):
         return None
     return out
+
+
+@functools.lru_cache(maxsize=16)
+def _limits(margin_rad: float) -> tuple[FloatArray, FloatArray]:
+    """The axis ranges shrunk by ``margin_rad`` on each side (read-only)."""
+    lo, hi = JOINT_LOWER + margin_rad, JOINT_UPPER - margin_rad
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+    return lo, hi
 
 
 # The racket mount: the face centre sits ``tool_offset_m`` out along the flange axis on a

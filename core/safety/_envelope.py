@@ -29,6 +29,7 @@ class SafetyEnvelope:
         home = np.array(z.home_m)
         self.lower = np.array([home[0] - z.half_extent_x_m, home[1] - z.half_extent_y_m, z.z_min_m])
         self.upper = np.array([home[0] + z.half_extent_x_m, home[1] + z.half_extent_y_m, z.z_max_m])
+        self._lower, self._upper = self.lower.tolist(), self.upper.tolist()
         self.max_tilt = math.radians(z.max_tilt_deg)
         self.max_step_m = s.max_step_m
         self.max_step_rad = math.radians(s.max_step_deg)
@@ -70,6 +71,9 @@ class SafetyEnvelope:
         return self._reachable(candidate, previous, refusals), tuple(refusals)
 
     def _clamp_box(self, p: FloatArray, refusals: list[str]) -> FloatArray:
+        values = p.tolist()
+        if all(lo <= v <= hi for v, lo, hi in zip(values, self._lower, self._upper, strict=True)):
+            return p
         out = np.clip(p, self.lower, self.upper)
         for axis, name in enumerate("xyz"):
             if out[axis] != p[axis]:
@@ -96,7 +100,7 @@ class SafetyEnvelope:
         self, p: FloatArray, b: float, c: float, previous: RacketSetpoint, refusals: list[str]
     ) -> tuple[FloatArray, float, float]:
         dp = p - previous.position
-        dist = float(np.linalg.norm(dp))
+        dist = math.hypot(*dp.tolist())
         if dist > self.max_step_m:
             refusals.append(f"step {dist:.3f} m beyond {self.max_step_m:.3f} m per cycle: limited")
             p = previous.position + dp * (self.max_step_m / dist)

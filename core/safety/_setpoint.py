@@ -73,23 +73,31 @@ class RacketSetpoint:
     def pose(self) -> FloatArray:
         """``T_world_racket`` (4, 4) with A = 0: ``R = Ry(B) Rx(C)``."""
         cb, sb, cc, sc = math.cos(self.b), math.sin(self.b), math.cos(self.c), math.sin(self.c)
-        x, y, z = self.position
-        return np.array(
-            [
-                [cb, sb * sc, sb * cc, x],
-                [0.0, cc, -sc, y],
-                [-sb, cb * sc, cb * cc, z],
-                [0.0, 0.0, 0.0, 1.0],
-            ]
-        )
+        x, y, z = self.position.tolist()
+        flat = [
+            cb,
+            sb * sc,
+            sb * cc,
+            x,
+            0.0,
+            cc,
+            -sc,
+            y,
+            -sb,
+            cb * sc,
+            cb * cc,
+            z,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+        ]
+        return np.array(flat).reshape(4, 4)
 
     def as_array(self) -> FloatArray:
         """(5,) x, y, z m, B, C rad (the ``SystemState.setpoint`` layout)."""
         return np.array([*self.position, self.b, self.c])
 
     def is_finite(self) -> bool:
-        return (
-            bool(np.all(np.isfinite(self.position)))
-            and math.isfinite(self.b)
-            and math.isfinite(self.c)
-        )
+        x, y, z = self.position.tolist()
+        return all(map(math.isfinite, (x, y, z, self.b, self.c)))
