@@ -111,3 +111,52 @@ def test_tilted_still_racket_reflects_by_the_mirror_law():
     assert np.allclose(
         v_out / np.linalg.norm(v_out), mirrored / np.linalg.norm(mirrored), atol=1e-9
     )
+
+
+def test_the_arms_recorded_path_brackets_any_interval_and_matches_its_poses():
+    """The world reads the racket from the simulated controller's motion ring: samples in
+    time order covering [t0, t1], on the arm's actual poses, older stretches kept ~4 s."""
+    from hardware.rsi import SimKukaController
+
+    s = Settings()
+    ctrl = SimKukaController(s, np.random.default_rng(4))
+    ctrl.restart()
+    ctrl._schedule(ctrl._pose + np.array([0.05, -0.03, 0.06, 0.0, 0.1, -0.05]), 0.0)
+    poses = {round(t, 3): ctrl.racket_pose_at(t) for t in np.arange(0.0, 0.5, 0.01)}
+    track = ctrl.track(0.1234, 0.2345)
+    times = track[:, 0]
+    assert times[0] <= 0.1234 < times[1] and times[-2] < 0.2345 <= times[-1]
+    assert np.all(np.diff(times) > 0.0)
+    np.testing.assert_allclose(np.linalg.norm(track[:, 4:7], axis=1), 1.0, atol=1e-12)
+    for t, T in poses.items():
+        if 0.13 <= t <= 0.23:
+            row = np.array([np.interp(t, times, track[:, k]) for k in range(1, 7)])
+            np.testing.assert_allclose(row[:3], T[:3, 3], atol=2e-6)  # the path is linear
+            np.testing.assert_allclose(row[3:], T[:3, 2], atol=2e-6)  # between 0.5 ms steps
+    moving = ctrl.track(0.0, 0.5)
+    assert np.ptp(moving[:, 3]) > 0.05  # it did move up
+    # asking ahead of the arm's clock moves it on; far older than the ring gives its oldest
+    later = ctrl.track(9.0, 9.01)
+    assert later[-1, 0] >= 9.01 - 1e-9
+    old = ctrl.track(0.0, 0.01)
+    assert old[0, 0] > 4.0 and len(old) == 1
+
+
+def test_a_pose_function_and_the_arms_path_give_the_same_ball():
+    """SampledTrack (any pose function) and the controller's own path agree for a still arm."""
+    from hardware.rsi import SimKukaController
+    from hardware.sim import SampledTrack
+
+    s = Settings()
+    worlds = []
+    for use_track in (True, False):
+        ctrl = SimKukaController(s, np.random.default_rng(1))
+        world = SimWorld(s, np.random.default_rng(2))
+        world.throw(Throw(np.array([0.5, 0.0, 0.9]), np.zeros(3), np.zeros(3)))
+        racket = ctrl if use_track else SampledTrack(ctrl.racket_pose_at)
+        for t in np.arange(0.0, 0.8, 1 / 60):
+            world.advance_to(t, racket)
+        worlds.append(world)
+    a, b = worlds
+    assert a.racket_hits == b.racket_hits >= 1
+    np.testing.assert_allclose(a.state, b.state, atol=1e-9)
