@@ -284,3 +284,146 @@ def test_to_mono8_converts_or_refuses() -> None:
         to_mono8(np.zeros((4, 5), np.uint16))
     with pytest.raises(CameraError, match="shape"):
         to_mono8(np.zeros((4, 5, 2), np.uint8))
+
+
+# --- the renderer against the image's specification ---------------------------------------
+
+EDGE_PX = 1.2  # the soft edge's width, px
+
+
+class _SpecRenderer:
+    """The rendered image as specified, in plain numpy over the whole frame: every layer
+    (visible distractor, the ball) is a float32 image of DN above the background, ``acc``
+    their pixelwise max, and ``out = uint8(clip(acc + bg + noise, 0, 255) + 0.5)`` in
+    float32, ``noise`` a crop at a random offset of a float32 bank drawn first. Random
+    draws per frame: one uniform per distractor (shown if ≥ its flicker), the bank, the
+    offset (x, y)."""
+
+    def __init__(self, camera, rng, noise_dn, background_dn, ball_level_dn, distractors):
+        self.camera, self.rng, self.distractors = camera, rng, distractors
+        self.bg, self.level = float(background_dn), float(ball_level_dn)
+        h, w = camera.height, camera.width
+        self.noise = rng.normal(0.0, noise_dn, size=(4, h + 64, w + 64)).astype(np.float32)
+        self.X = np.arange(w, dtype=np.float64)[None, :]
+        self.Y = np.arange(h, dtype=np.float64)[:, None]
+
+    def distractor_layer(self, d) -> np.ndarray:
+        dx, dy = self.X - d.centre_px[0], self.Y - d.centre_px[1]
+        c, s = np.cos(d.angle_rad), np.sin(d.angle_rad)
+        u, v = c * dx + s * dy, -s * dx + c * dy
+        if d.kind == "glint":
+            dist = np.hypot(dx, dy) - d.size_px
+        elif d.kind == "streak":
+            dist = np.maximum(np.abs(u) - 0.5 * d.size_px, np.abs(v) - 0.7)
+        else:  # wedge: apex at +u, base at -u
+            r = d.size_px
+            dist = np.maximum(-u - 0.5 * r, np.abs(v) - 0.5 * (0.5 * r - u))
+        return (d.level_dn * np.clip(0.5 - dist / EDGE_PX, 0.0, 1.0)).astype(np.float32)
+
+    def ball_layer(self, samples, radius_m) -> np.ndarray | None:
+        cam = self.camera
+        if samples is None or len(samples) == 0 or np.any(cam.to_cam(samples)[:, 2] <= 0.05):
+            return None
+        R = cam.T_world_cam[:3, :3]
+        centres = cam.project(samples)  # radius through the lens model: mean of two edges
+        radii = 0.5 * (
+            np.linalg.norm(cam.project(samples + radius_m * R[:, 0]) - centres, axis=1)
+            + np.linalg.norm(cam.project(samples + radius_m * R[:, 1]) - centres, axis=1)
+        )
+        if not np.all(np.isfinite(centres)):
+            return None
+        cover = np.zeros((cam.height, cam.width))
+        for (cx, cy), r in zip(centres, radii, strict=True):
+            cover += np.clip(0.5 + (r - np.hypot(self.X - cx, self.Y - cy)) / EDGE_PX, 0.0, 1.0)
+        return (cover * ((self.level - self.bg) / len(centres))).astype(np.float32)
+
+    def render(self, samples, radius_m) -> np.ndarray:
+        h, w = self.camera.height, self.camera.width
+        acc = np.zeros((h, w), np.float32)
+        for d in self.distractors:
+            if self.rng.random() >= d.flicker:
+                acc = np.maximum(acc, self.distractor_layer(d))
+        ball = self.ball_layer(samples, radius_m)
+        if ball is not None:
+            acc = np.maximum(acc, ball)
+        k = int(self.rng.integers(4))
+        ox, oy = (int(v) for v in self.rng.integers(0, 64, size=2))
+        img = acc + np.float32(self.bg) + self.noise[k, oy : oy + h, ox : ox + w]
+        return (np.clip(img, 0.0, 255.0) + 0.5).astype(np.uint8)
+
+
+def _samples_at(cam, px: tuple[float, float], depth_m: float, smear_px: float, k: int):
+    """(k, 3) world centres at ``depth_m`` along the ray of pixel ``px``, spread over about
+    ``smear_px`` along the image's diagonal."""
+    c, d = cam.rays_world(np.array([px]))
+    centre = c + depth_m * d[0]
+    step = (cam.T_world_cam[:3, 0] + cam.T_world_cam[:3, 1]) * depth_m / cam.K[0, 0]
+    return centre + np.linspace(-0.5, 0.5, k)[:, None] * smear_px / np.sqrt(2) * step
+
+
+def _spec_scenes(cam) -> list[tuple[str, np.ndarray | None]]:
+    behind = _samples_at(cam, (320.0, 240.0), 1.5, 6.0, 4)
+    behind[-1] = cam.T_world_cam[:3, 3] + 0.03 * cam.T_world_cam[:3, 2]  # 3 cm ahead
+    return [
+        ("middle", _samples_at(cam, (321.3, 237.8), 2.0, 4.0, 5)),
+        ("still", _samples_at(cam, (200.6, 300.2), 1.4, 0.0, 1)),
+        ("fast smear", _samples_at(cam, (400.2, 150.7), 1.8, 14.0, 24)),
+        ("close", _samples_at(cam, (300.0, 260.0), 0.25, 3.0, 3)),
+        ("left edge", _samples_at(cam, (1.5, 200.4), 2.0, 6.0, 6)),
+        ("corner", _samples_at(cam, (637.2, 478.6), 1.6, 5.0, 4)),
+        ("outside", _samples_at(cam, (-60.0, 240.0), 2.0, 3.0, 3)),
+        ("absent", None),
+        ("no samples", np.zeros((0, 3))),
+        ("behind", behind),
+        ("middle again", _samples_at(cam, (100.1, 80.9), 3.0, 2.0, 3)),
+    ]
+
+
+@pytest.mark.parametrize("distractors", [False, True])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_renderer_draws_the_specified_image_to_the_bit(seed: int, distractors: bool) -> None:
+    from hardware.cameras import CameraRenderer, make_distractors
+
+    settings = Settings()
+    rs = settings.camera_rig
+    cam = SimulatedCameraPair(settings, np.random.default_rng(0)).rig.cameras[seed % 2]
+    made = []
+    for cls in (CameraRenderer, _SpecRenderer):
+        rng = np.random.default_rng(seed)
+        ds = make_distractors(rng, cam.width, cam.height) if distractors else ()
+        made.append(cls(cam, rng, rs.noise_dn, rs.background_dn, rs.ball_level_dn, ds))
+    fast, spec = made
+    for name, samples in _spec_scenes(cam):
+        got = fast.render(samples, settings.ball.radius_m)
+        want = spec.render(samples, settings.ball.radius_m)
+        assert got.dtype == np.uint8 and got.shape == (cam.height, cam.width)
+        diff = np.count_nonzero(got != want)
+        assert diff == 0, f"{name}: {diff} pixels differ from the specification"
+        lit = np.count_nonzero(want > 60)
+        if name in ("middle", "still", "fast smear", "close", "left edge", "corner"):
+            assert lit > 10, name  # the scene does show a ball
+    assert fast.rng.random() == spec.rng.random()  # the same random draws, in order
+
+
+def test_renderer_ball_pixels_are_those_of_the_lens_model() -> None:
+    from hardware.cameras import CameraRenderer
+    from hardware.cameras._render import _ball_pixels
+
+    settings = Settings()
+    cam = SimulatedCameraPair(settings, np.random.default_rng(0)).rig.left
+    renderer = CameraRenderer(cam, np.random.default_rng(0), 2.0, 12.0, 230.0)
+    R = cam.T_world_cam[:3, :3]
+    for name, samples in _spec_scenes(cam)[:7]:
+        want_c, want_r = renderer.ball_samples_px(samples, 0.02)
+        got_c, got_r = np.empty((len(samples), 2)), np.empty(len(samples))
+        _ball_pixels(
+            cam.to_cam(samples),
+            cam.to_cam(samples + 0.02 * R[:, 0]),
+            cam.to_cam(samples + 0.02 * R[:, 1]),
+            cam.K,
+            cam.dist,
+            got_c,
+            got_r,
+        )
+        np.testing.assert_array_equal(got_c, want_c, err_msg=name)
+        np.testing.assert_array_equal(got_r, want_r, err_msg=name)

@@ -47,6 +47,7 @@ def run(settings: Settings, quick: bool = False) -> dict:
     pipe.reset()
 
     full_us, roi_us, stereo_us, stereo_best_us, pixel_us, errors = [], [], [], [], [], []
+    render_us = []
     load_before = os.getloadavg()[0]
     misdetections = missed = throws = frames = 0
     bar = tqdm(total=n_frames, desc="vision: rendered frames", leave=False)
@@ -57,7 +58,9 @@ def run(settings: Settings, quick: bool = False) -> dict:
         history: list[tuple[float, np.ndarray]] = []
         t = 0.0
         while (state[2] > z_i or state[5] > 0.0) and frames < n_frames:
+            t0 = time.perf_counter_ns()
             frame = pair.render(t, state)
+            render_us.append(_us(t0))
             before = copy.copy(pipe)  # for the repeats: same remembered pixels
             truth_px = rig.project(state[None, :3])[:, 0]
             hint = None
@@ -113,6 +116,8 @@ def run(settings: Settings, quick: bool = False) -> dict:
         "stereo_frame_us_p99_best_of_3": float(np.percentile(stereo_best_us, 99)),
         "load_average": float(max(load_before, os.getloadavg()[0])),
         "from_pixels_us_median": float(np.median(pixel_us)),
+        # the simulated pair rendering both images of a trigger (batch sim's camera cost)
+        "render_pair_us_median": float(np.median(render_us)),
         "triangulation_rms_mm": float(1000.0 * np.sqrt(np.mean(err**2)))
         if len(err)
         else float("nan"),
@@ -138,5 +143,6 @@ def summary(result: dict) -> str:
         f"{r['stereo_frame_us_p99_best_of_3']:.0f} µs, load {r['load_average']:.1f}); triangulation "
         f"RMS {r['triangulation_rms_mm']:.2f} mm (p99 {r['triangulation_p99_mm']:.2f}, max "
         f"{r['triangulation_max_mm']:.2f}, {r['errors_over_5mm']} over 5 mm); "
-        f"{r['misdetections']} misdetections, {r['missed']} frames without a measurement"
+        f"{r['misdetections']} misdetections, {r['missed']} frames without a measurement; "
+        f"rendering a trigger's two images {r['render_pair_us_median']:.0f} µs"
     )

@@ -8,6 +8,7 @@ Gaussian sensor noise.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numba
@@ -96,8 +97,161 @@ def _draw_distractor(acc: FloatArray, d: Distractor) -> None:
     np.maximum(acc[y0:y1, x0:x1], d.level_dn * cover, out=acc[y0:y1, x0:x1])  # DN above bg
 
 
+# beyond r + 0.5·edge from a sample's centre its soft disc is exactly 0, within
+# r - 0.5·edge exactly 1; the kernel skips the square root there, with this much margin
+_EXACT_MARGIN_PX = 0.1
+
+
+@numba.njit(cache=True)
+def _pixel(X, Y, Z, K, dist):  # pragma: no cover - compiled
+    """A camera-frame point → distorted pixel, the arithmetic of ``PinholeCamera.project``
+    after its ``to_cam`` (so the same pixel to the bit)."""
+    if Z <= 1e-9:
+        return np.nan, np.nan
+    x, y = X / Z, Y / Z
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]
+
+
+@numba.njit(cache=True)
+def _ball_pixels(pc, pcx, pcy, K, dist, centres, radii):  # pragma: no cover - compiled
+    """Camera-frame ball centres and their edge points along the camera's x and y axes →
+    (K, 2) pixel centres and (K,) radii, as ``CameraRenderer.ball_samples_px``."""
+    for i in range(pc.shape[0]):
+        u, v = _pixel(pc[i, 0], pc[i, 1], pc[i, 2], K, dist)
+        ux, vx = _pixel(pcx[i, 0], pcx[i, 1], pcx[i, 2], K, dist)
+        uy, vy = _pixel(pcy[i, 0], pcy[i, 1], pcy[i, 2], K, dist)
+        centres[i, 0] = u
+        centres[i, 1] = v
+        ax, bx = ux - u, vx - v
+        ay, by = uy - u, vy - v
+        radii[i] = 0.5 * (math.sqrt(ax * ax + bx * bx) + math.sqrt(ay * ay + by * by))
+
+
+@numba.njit(cache=True)
+def _ball_layer(acc, centres, radii, level_above_bg, edge_px):  # pragma: no cover
+    """The ball's layer into ``acc`` (max): the soft discs of the samples averaged, over
+    the patch around them. Returns the patch ``(x0, y0, x1, y1)`` (empty: nothing)."""
+    h, w = acc.shape
+    n = centres.shape[0]
+    r_max = radii.max()
+    lo_x, lo_y = centres[:, 0].min() - r_max - 3.0, centres[:, 1].min() - r_max - 3.0
+    hi_x, hi_y = centres[:, 0].max() + r_max + 3.0, centres[:, 1].max() + r_max + 3.0
+    # in floats first: a centre far outside the image must not overflow an integer
+    x0 = int(max(math.floor(lo_x), 0.0))
+    y0 = int(max(math.floor(lo_y), 0.0))
+    x1 = int(min(math.ceil(hi_x) + 1.0, float(w)))
+    y1 = int(min(math.ceil(hi_y) + 1.0, float(h)))
+    if x0 >= x1 or y0 >= y1:
+        return 0, 0, 0, 0
+    cover = np.zeros((y1 - y0, x1 - x0))
+    margin = 0.5 * edge_px + _EXACT_MARGIN_PX
+    for i in range(n):  # samples in order: each pixel sums its terms in the same order
+        cx, cy, r = centres[i, 0], centres[i, 1], radii[i]
+        reach = r + margin
+        reach2 = reach * reach
+        inner = r - margin
+        inner2 = inner * inner if inner > 0.0 else -1.0
+        xa = int(min(max(math.floor(cx - reach), float(x0)), float(x1)))
+        xb = int(min(max(math.floor(cx + reach) + 1.0, float(x0)), float(x1)))
+        ya = int(min(max(math.floor(cy - reach), float(y0)), float(y1)))
+        yb = int(min(max(math.floor(cy + reach) + 1.0, float(y0)), float(y1)))
+        for y in range(ya, yb):
+            dy = y - cy
+            for x in range(xa, xb):
+                dx = x - cx
+                d2 = dx * dx + dy * dy
+                if d2 >= reach2:
+                    continue  # the term is exactly 0
+                if d2 <= inner2:
+                    cover[y - y0, x - x0] += 1.0
+                else:
+                    t = 0.5 + (r - math.hypot(dx, dy)) / edge_px
+                    cover[y - y0, x - x0] += min(max(t, 0.0), 1.0)
+    scale = level_above_bg / n
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            v = np.float32(cover[y - y0, x - x0] * scale)
+            if v > acc[y, x]:
+                acc[y, x] = v
+    return x0, y0, x1, y1
+
+
+@numba.njit(cache=True)
+def _out_pixel(a, noise, bg):  # pragma: no cover - compiled
+    """``uint8(clip(a + bg + noise, 0, 255) + 0.5)``, all float32."""
+    v = (a + bg) + noise  # float32 throughout, as the plain array expression
+    if v < np.float32(0.0):
+        v = np.float32(0.0)
+    if v > np.float32(255.0):
+        v = np.float32(255.0)
+    return np.uint8(v + np.float32(0.5))
+
+
+@numba.njit(cache=True)
+def _render_kernel(
+    out, noise, oy, ox, bg, acc, d_y, d_x, d_val, d_start, d_on, pc, pcx, pcy, K, dist, level
+):  # pragma: no cover - compiled
+    """``out`` holds the frame with nothing drawn. Draws the visible distractors (``d_on``;
+    distractor ``j`` is pixels ``d_start[j]:d_start[j + 1]`` of ``d_y, d_x, d_val``) and
+    the ball (camera-frame samples ``pc`` and edge points ``pcx``, ``pcy``; none: no ball)
+    into the all-zero scratch ``acc``, recomputes the pixels they touch from the float
+    noise crop at ``(oy, ox)``, and leaves ``acc`` all zero again."""
+    for j in range(d_on.shape[0]):
+        if d_on[j]:
+            for t in range(d_start[j], d_start[j + 1]):
+                y, x = d_y[t], d_x[t]
+                if d_val[t] > acc[y, x]:
+                    acc[y, x] = d_val[t]
+    n = pc.shape[0]
+    x0 = y0 = x1 = y1 = 0
+    ball = n > 0
+    for i in range(n):
+        if not pc[i, 2] > 0.05:  # a sample (nearly) behind the camera: no ball
+            ball = False
+    if ball:
+        centres = np.empty((n, 2))
+        radii = np.empty(n)
+        _ball_pixels(pc, pcx, pcy, K, dist, centres, radii)
+        for i in range(n):
+            if not (
+                np.isfinite(centres[i, 0]) and np.isfinite(centres[i, 1]) and np.isfinite(radii[i])
+            ):
+                ball = False
+        if ball:
+            x0, y0, x1, y1 = _ball_layer(acc, centres, radii, level, _EDGE_PX)
+    # every touched pixel from its final acc, then the scratch back to zero
+    for j in range(d_on.shape[0]):
+        if d_on[j]:
+            for t in range(d_start[j], d_start[j + 1]):
+                y, x = d_y[t], d_x[t]
+                out[y, x] = _out_pixel(acc[y, x], noise[oy + y, ox + x], bg)
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            out[y, x] = _out_pixel(acc[y, x], noise[oy + y, ox + x], bg)
+    for j in range(d_on.shape[0]):
+        if d_on[j]:
+            for t in range(d_start[j], d_start[j + 1]):
+                acc[d_y[t], d_x[t]] = 0.0
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            acc[y, x] = 0.0
+
+
 class CameraRenderer:
-    """Renders one camera's mono8 image of the scene."""
+    """Renders one camera's mono8 image of the scene.
+
+    Per pixel the image is ``uint8(clip(acc + background + noise, 0, 255) + 0.5)`` in
+    float32, ``acc ≥ 0`` (DN above the background) the largest of the visible distractors'
+    and the ball's layers, ``noise`` a crop at a random offset of a pre-drawn noise bank.
+    Where ``acc`` is 0 (almost everywhere) that is a crop of a pre-computed uint8 bank, so
+    a frame is that copy plus the few pixels the distractors and the ball touch,
+    recomputed by one compiled kernel.
+    """
 
     def __init__(
         self,
@@ -118,6 +272,31 @@ class CameraRenderer:
         # pre-drawn bank at random offsets instead (per-pixel statistics are unchanged)
         self._noise = rng.normal(0.0, noise_dn, size=(_NOISE_BANK, h + _NOISE_PAD, w + _NOISE_PAD))
         self._noise = self._noise.astype(np.float32)
+        self._bg = np.float32(self.background_dn)
+        # the frame where nothing is drawn (acc = 0), for every offset of the bank
+        base = self._bg + self._noise
+        np.clip(base, 0.0, 255.0, out=base)
+        self._base = (base + 0.5).astype(np.uint8)
+        # distractors are static: each one's layer once, as its non-zero pixels
+        layer = np.zeros((h, w), dtype=np.float32)
+        ys, xs, val, start = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)], [], [0]
+        for d in distractors:
+            layer[:] = 0.0
+            _draw_distractor(layer, d)
+            y, x = np.nonzero(layer)
+            ys.append(y)
+            xs.append(x)
+            val.append(layer[y, x])
+            start.append(start[-1] + len(y))
+        self._d_y, self._d_x = np.concatenate(ys), np.concatenate(xs)
+        self._d_val = np.concatenate([np.zeros(0, np.float32), *val])
+        self._d_start = np.array(start, dtype=np.intp)
+        self._flicker = np.array([d.flicker for d in distractors], dtype=np.float64)
+        self._acc = np.zeros((h, w), dtype=np.float32)  # scratch, all zero between frames
+        self._lock = threading.Lock()  # one frame at a time: its draws and the scratch
+        self._no_ball = np.zeros((0, 3))
+        R = camera.T_world_cam[:3, :3]
+        self._axes = (R[:, 0].copy(), R[:, 1].copy())
 
     def ball_samples_px(
         self, samples_world: FloatArray, radius_m: float
@@ -136,41 +315,44 @@ class CameraRenderer:
 
     def render(self, samples_world: FloatArray | None, radius_m: float) -> ImageU8:
         """Image with the ball at the (K, 3) sub-exposure centres (None: no ball)."""
+        with self._lock:
+            return self._render(samples_world, radius_m)
+
+    def _render(self, samples_world: FloatArray | None, radius_m: float) -> ImageU8:
         cam = self.camera
         h, w = cam.height, cam.width
-        acc = np.zeros((h, w), dtype=np.float32)  # DN above the background
-        for d in self.distractors:
-            if self.rng.random() >= d.flicker:
-                _draw_distractor(acc, d)
+        # one uniform per distractor, in order (the same draws as one rng.random() each)
+        on = self.rng.random(len(self.distractors)) >= self._flicker
+        pc = pcx = pcy = self._no_ball
         if samples_world is not None and len(samples_world):
-            in_front = cam.to_cam(samples_world)[:, 2] > 0.05
-            if np.all(in_front):
-                self._draw_ball(acc, samples_world, radius_m)
+            s = np.asarray(samples_world, dtype=np.float64)
+            # camera-frame points as PinholeCamera.project has them (the kernel does the rest)
+            pc = cam.to_cam(s)
+            pcx = cam.to_cam(s + radius_m * self._axes[0])
+            pcy = cam.to_cam(s + radius_m * self._axes[1])
         k = int(self.rng.integers(_NOISE_BANK))
         ox, oy = (int(v) for v in self.rng.integers(0, _NOISE_PAD, size=2))
-        noise = self._noise[k, oy : oy + h, ox : ox + w]
-        img = acc + np.float32(self.background_dn) + noise
-        np.clip(img, 0.0, 255.0, out=img)
-        return (img + 0.5).astype(np.uint8)
-
-    def _draw_ball(self, acc: FloatArray, samples_world: FloatArray, radius_m: float) -> None:
-        cam = self.camera
-        centres, radii = self.ball_samples_px(samples_world, radius_m)
-        if not np.all(np.isfinite(centres)):
-            return
-        lo = centres.min(axis=0) - radii.max() - 3.0
-        hi = centres.max(axis=0) + radii.max() + 3.0
-        x0, y0 = max(int(np.floor(lo[0])), 0), max(int(np.floor(lo[1])), 0)
-        x1, y1 = min(int(np.ceil(hi[0])) + 1, cam.width), min(int(np.ceil(hi[1])) + 1, cam.height)
-        if x0 >= x1 or y0 >= y1:
-            return
-        X = np.arange(x0, x1, dtype=np.float64)[None, :]
-        Y = np.arange(y0, y1, dtype=np.float64)[:, None]
-        cover = np.zeros((y1 - y0, x1 - x0))
-        for (cx, cy), r in zip(centres, radii, strict=True):
-            cover += np.clip(0.5 + (r - np.hypot(X - cx, Y - cy)) / _EDGE_PX, 0.0, 1.0)
-        cover *= (self.ball_level_dn - self.background_dn) / len(centres)
-        np.maximum(acc[y0:y1, x0:x1], cover.astype(np.float32), out=acc[y0:y1, x0:x1])
+        out = self._base[k, oy : oy + h, ox : ox + w].copy()
+        _render_kernel(
+            out,
+            self._noise[k],
+            oy,
+            ox,
+            self._bg,
+            self._acc,
+            self._d_y,
+            self._d_x,
+            self._d_val,
+            self._d_start,
+            on,
+            pc,
+            pcx,
+            pcy,
+            cam.K,
+            cam.dist,
+            self.ball_level_dn - self.background_dn,
+        )
+        return out
 
 
 @numba.njit(cache=True)
