@@ -173,6 +173,7 @@ class JugglingBench:
         t0 = sim.t
         sim.throw(throw)
         hits: list[RacketHit] = []
+        n_counted = [0]  # bounces so far, kept as hits come (an endurance juggle has thousands)
         next_report = [sim.t + 1.0]
 
         def resting() -> bool:
@@ -182,7 +183,9 @@ class JugglingBench:
 
         def done() -> bool:
             if sim.world.hits:
-                hits.extend(sim.world.take_hits())
+                new = sim.world.take_hits()
+                hits.extend(new)
+                n_counted[0] += len(_counted(new))
             if on_second is not None and sim.t >= next_report[0]:
                 next_report[0] = sim.t + 1.0
                 on_second()
@@ -190,7 +193,7 @@ class JugglingBench:
                 sim.world.state is None
                 or sim.world.floor_hits > 0
                 or resting()
-                or len(_counted(hits)) >= bounces
+                or n_counted[0] >= bounces
                 or not sim.loop.armed
             )
 
