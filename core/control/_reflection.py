@@ -8,7 +8,6 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from .._frames import normal_to_bc
 from ._contact import SHELL_INERTIA, apply_contact, contact_impulse
 
 FloatArray = npt.NDArray[np.float64]
@@ -61,17 +60,35 @@ def reflection_bc(
     starting there, Gauss–Newton on ``(B, C)`` through the contact model: a racket with
     ``e < 1``, moving up, or gripping a spinning ball needs another tilt than the mirror.
     """
-    b, c = normal_to_bc(mirror_normal(v_in, d))
-    u = np.zeros(3) if racket_velocity is None else np.asarray(racket_velocity, dtype=np.float64)
-    spinning = spin is not None and friction > 0.0 and bool(np.any(spin))
-    if restitution == 1.0 and not np.any(u) and not spinning:
-        return b, c
-    d_hat = np.asarray(d, dtype=np.float64) / np.linalg.norm(d)
-    w = np.zeros(3) if spin is None else np.asarray(spin, dtype=np.float64)
-    return _gauss_newton_bc(
-        np.asarray(v_in, dtype=np.float64), d_hat, restitution, u, w, friction, radius_m,
-        SHELL_INERTIA, b, c, iterations,
+    v = np.asarray(v_in, dtype=np.float64)
+    dd = np.asarray(d, dtype=np.float64)
+    u = _ZERO3 if racket_velocity is None else np.asarray(racket_velocity, dtype=np.float64)
+    w = _ZERO3 if spin is None else np.asarray(spin, dtype=np.float64)
+    return _reflection_bc(
+        v, dd, float(restitution), u, w, float(friction), float(radius_m), SHELL_INERTIA,
+        int(iterations),
     )  # fmt: skip
+
+
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
+
+
+@numba.njit(cache=True)
+def _reflection_bc(v_in, d, e, u, w, mu, r, k, iterations):  # pragma: no cover - compiled
+    """:func:`reflection_bc` in one call: the mirror normal's (B, C), refined by Gauss–Newton
+    when the racket is not elastic, still and frictionless against a non-spinning ball."""
+    vn = math.sqrt(v_in[0] ** 2 + v_in[1] ** 2 + v_in[2] ** 2)
+    dn = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+    d_hat = d / dn
+    m = d_hat - v_in / vn
+    m /= math.sqrt(m[0] ** 2 + m[1] ** 2 + m[2] ** 2)
+    b, c = math.atan2(m[0], m[2]), -math.asin(max(-1.0, min(1.0, m[1])))
+    moving = u[0] != 0.0 or u[1] != 0.0 or u[2] != 0.0
+    spinning = mu > 0.0 and (w[0] != 0.0 or w[1] != 0.0 or w[2] != 0.0)
+    if e == 1.0 and not moving and not spinning:
+        return b, c
+    return _gauss_newton_bc(v_in, d_hat, e, u, w, mu, r, k, b, c, iterations)
 
 
 @numba.njit(cache=True)

@@ -91,9 +91,8 @@ def plan_stroke(
     else:
         model = FlightModel.from_settings(settings.ball, settings.air)
         v_want = launch_speed_for_height(c.apex_height_m, model)
-        u = float(
-            np.clip((v_want - c.restitution * abs(v_in[2])) / (1.0 + c.restitution), 0.0, u_peak)
-        )
+        u = (v_want - c.restitution * abs(float(v_in[2]))) / (1.0 + c.restitution)
+        u = min(max(u, 0.0), u_peak)
         tau = u / a
         lead = c.t0_s - tau_peak + tau  # T_0 = dead time + τ_peak, measured
     up = np.array([0.0, 0.0, u])

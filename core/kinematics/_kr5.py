@@ -259,6 +259,44 @@ def _racket_flange(tool_offset_m: float) -> FloatArray:
     return T
 
 
+@numba.njit(cache=True)
+def _racket_joints_kernel(pose, T_racket_flange, q_ref, lo, hi, out):  # pragma: no cover
+    """Joints nearest ``q_ref`` putting the racket at ``pose`` (x, y, z, A, B, C) into ``out``:
+    ``T_base_racket`` (``R = Rz(A) Ry(B) Rx(C)``) · ``T_racket_flange``, then the inverse."""
+    ca, sa = math.cos(pose[3]), math.sin(pose[3])
+    cb, sb = math.cos(pose[4]), math.sin(pose[4])
+    cc, sc = math.cos(pose[5]), math.sin(pose[5])
+    T = np.empty((4, 4))
+    T[0, 0], T[0, 1], T[0, 2] = ca * cb, ca * sb * sc - sa * cc, ca * sb * cc + sa * sc
+    T[1, 0], T[1, 1], T[1, 2] = sa * cb, sa * sb * sc + ca * cc, sa * sb * cc - ca * sc
+    T[2, 0], T[2, 1], T[2, 2] = -sb, cb * sc, cb * cc
+    T[0, 3], T[1, 3], T[2, 3] = pose[0], pose[1], pose[2]
+    T[3, 0], T[3, 1], T[3, 2], T[3, 3] = 0.0, 0.0, 0.0, 1.0
+    F = T @ T_racket_flange
+    sols = np.empty((8, 6))
+    k = _inverse_kernel(F, q_ref[3], sols)
+    return _nearest_kernel(sols, k, q_ref, lo, hi, out)
+
+
+def racket_joints(
+    pose: FloatArray, tool_offset_m: float, q_ref: FloatArray, margin_rad: float = 0.0
+) -> FloatArray | None:
+    """Joints (6,) nearest ``q_ref`` that put the racket face at ``pose`` = (x, y, z, A, B, C)
+    (m, rad, KUKA angles), within the axis ranges shrunk by ``margin_rad``; None when out of
+    reach. The same as ``nearest_inverse(racket_to_flange(T(pose)), q_ref)``, in one call."""
+    out = np.empty(6)
+    lo, hi = _limits(float(margin_rad))
+    ok = _racket_joints_kernel(
+        np.ascontiguousarray(pose, dtype=np.float64),
+        _racket_flange(float(tool_offset_m)),
+        np.ascontiguousarray(q_ref, dtype=np.float64),
+        lo,
+        hi,
+        out,
+    )
+    return out if ok else None
+
+
 # Near the racket's home pose (0.5, 0, 0.45) m face up: the reference for choosing among solutions.
 HOME_JOINTS = np.radians([0.0, -106.0, 134.0, 0.0, 17.0, -180.0])
 

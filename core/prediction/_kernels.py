@@ -136,6 +136,31 @@ def _merwe_sigmas(x, p, scale, out):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
+def _unscented_transform(sigmas, wm, wc, noise_cov):  # pragma: no cover - compiled
+    """filterpy's ``unscented_transform`` (plain sums, no mean or residual functions):
+    ``x = Σ wm σ``, ``P = Σ wc (σ − x)(σ − x)ᵀ + noise_cov``."""
+    m, n = sigmas.shape
+    x = np.zeros(n)
+    for i in range(m):
+        for c in range(n):
+            x[c] += wm[i] * sigmas[i, c]
+    p = noise_cov.copy()
+    d = np.empty(n)
+    for i in range(m):
+        for c in range(n):
+            d[c] = sigmas[i, c] - x[c]
+        w = wc[i]
+        for a in range(n):
+            wa = w * d[a]
+            for b in range(a, n):
+                p[a, b] += wa * d[b]
+    for a in range(n):
+        for b in range(a):
+            p[a, b] = p[b, a]
+    return x, p
+
+
+@numba.njit(cache=True)
 def _position_update(sigmas, x, p, wm, wc, z, r):  # pragma: no cover - compiled
     """The unscented update for a measurement that is the position rows (0:3) of the state:
     returns ``(x, P, S, K, y)`` with filterpy's equations."""

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unscented_transform
 
 from .._physics import FlightModel, _propagate_many, propagate
 from ._common import (
@@ -33,6 +33,7 @@ from ._kernels import (
     _merwe_sigmas,
     _position_update,
     _unscented_impact,
+    _unscented_transform,
 )
 from ._types import ImpactPrediction, NoPrediction, Prior
 
@@ -87,6 +88,11 @@ class _BatchedUKF(UnscentedKalmanFilter):
         kd, km, g = self._params
         self.sigmas_f = _propagate_many(sigmas, float(dt), self._step, kd, km, g)
 
+    def predict(self, dt=None, UT=None, fx=None, **fx_args):  # noqa: ANN001, N803 - filterpy's
+        """filterpy's predict with the unscented transform compiled (no mean/residual
+        functions are used: the state is plain ``(p, v, ω)``)."""
+        super().predict(dt=dt, UT=_compiled_ut if UT is None else UT, fx=fx, **fx_args)
+
     def update(self, z, R=None, UT=None, hx=None, **hx_args):  # noqa: ANN001, N803 - filterpy's
         """filterpy's update, its equations compiled for the measurement being the position
         rows of the state (rather than one ``hx`` call per sigma point); P comes back
@@ -103,6 +109,14 @@ class _BatchedUKF(UnscentedKalmanFilter):
 
 def _position(s: FloatArray) -> FloatArray:
     return s[0:3]
+
+
+def _compiled_ut(sigmas, wm, wc, noise_cov=None, mean_fn=None, residual_fn=None):  # noqa: ANN001, ANN202
+    """``filterpy.kalman.unscented_transform``'s signature on the compiled kernel."""
+    if mean_fn is not None or residual_fn not in (None, np.subtract):  # pragma: no cover
+        return unscented_transform(sigmas, wm, wc, noise_cov, mean_fn, residual_fn)
+    q = np.zeros((sigmas.shape[1],) * 2) if noise_cov is None else noise_cov
+    return _unscented_transform(sigmas, wm, wc, q)
 
 
 class UkfPredictor(GuardedUpdate):

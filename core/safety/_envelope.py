@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from .._frames import bc_to_normal
-from ..kinematics import HOME_JOINTS, nearest_inverse, racket_to_flange
+from ..kinematics import HOME_JOINTS, racket_joints
 from ..settings import Settings
 from ._setpoint import FloatArray, RacketSetpoint
 
@@ -41,8 +41,9 @@ class SafetyEnvelope:
 
     def solve(self, setpoint: RacketSetpoint) -> FloatArray | None:
         """Limit-safe joints (6,) for ``setpoint`` nearest the last ones, or None."""
-        T_flange = racket_to_flange(setpoint.pose(), self.tool_offset_m)
-        return nearest_inverse(T_flange, self.joints, self.margin_rad)
+        x, y, z = setpoint.position.tolist()
+        pose = np.array([x, y, z, 0.0, setpoint.b, setpoint.c])
+        return racket_joints(pose, self.tool_offset_m, self.joints, self.margin_rad)
 
     def apply(
         self,

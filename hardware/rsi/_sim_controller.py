@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from core import Settings
-from core.kinematics import HOME_JOINTS, nearest_inverse, racket_to_flange
+from core.kinematics import HOME_JOINTS, racket_joints
 
 from ._codec import FloatArray, RobFrame, RsiProtocolError, SenFrame, build_rob, parse_sen
 from ._motion import advance_motion, pose_matrix, record_pose, track_window
@@ -131,7 +131,6 @@ class SimKukaController:
         self._a_max = r.max_accel_m_s2
         self._w_max = math.radians(r.max_angular_speed_deg_s)
         self._v_max = r.max_speed_m_s
-        self._matrix = np.empty((4, 4))
         self._idle_peak = np.zeros(2)
         self._lock = threading.RLock()
         home = np.array([*settings.work_zone.home_m, 0.0, 0.0, 0.0])
@@ -333,8 +332,7 @@ class SimKukaController:
     # -- motion ----------------------------------------------------------------------------
     def _joints_for(self, pose: FloatArray, q_ref: FloatArray) -> FloatArray | None:
         """Joints (6,) nearest ``q_ref`` that put the racket at ``pose`` (6,), or None."""
-        pose_matrix(pose, _ZERO3, 0.0, self._matrix)
-        return nearest_inverse(racket_to_flange(self._matrix, self.tool_offset_m), q_ref)
+        return racket_joints(pose, self.tool_offset_m, q_ref)
 
     def _advance(self, t: float) -> None:
         """Integrate the motion to ``t`` (compiled, in ``_SUBSTEP_S`` steps), each pending
