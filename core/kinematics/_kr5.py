@@ -272,7 +272,15 @@ def _racket_joints_kernel(pose, T_racket_flange, q_ref, lo, hi, out):  # pragma:
     T[2, 0], T[2, 1], T[2, 2] = -sb, cb * sc, cb * cc
     T[0, 3], T[1, 3], T[2, 3] = pose[0], pose[1], pose[2]
     T[3, 0], T[3, 1], T[3, 2], T[3, 3] = 0.0, 0.0, 0.0, 1.0
-    F = T @ T_racket_flange
+    F = np.empty((4, 4))  # T @ T_racket_flange, spelled out (numba's @ goes through BLAS)
+    for i in range(4):
+        for j in range(4):
+            F[i, j] = (
+                T[i, 0] * T_racket_flange[0, j]
+                + T[i, 1] * T_racket_flange[1, j]
+                + T[i, 2] * T_racket_flange[2, j]
+                + T[i, 3] * T_racket_flange[3, j]
+            )
     sols = np.empty((8, 6))
     k = _inverse_kernel(F, q_ref[3], sols)
     return _nearest_kernel(sols, k, q_ref, lo, hi, out)

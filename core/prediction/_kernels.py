@@ -179,16 +179,35 @@ def _position_update(sigmas, x, p, wm, wc, z, r):  # pragma: no cover - compiled
                 s[a, b] += wc[i] * dza * (sigmas[i, b] - zp[b])
             for c in range(n):
                 pxz[c, a] += wc[i] * (sigmas[i, c] - x[c]) * dza
-    si = np.linalg.inv(s)
-    k = pxz @ si
+    # S⁻¹ by the adjugate (S is 3 × 3), then K = Pxz S⁻¹, x += K y, P −= K S Kᵀ = K Pxzᵀ,
+    # spelled out: numba's @ and inv go through BLAS/LAPACK, costly at these sizes
+    c00 = s[1, 1] * s[2, 2] - s[1, 2] * s[2, 1]
+    c01 = s[1, 2] * s[2, 0] - s[1, 0] * s[2, 2]
+    c02 = s[1, 0] * s[2, 1] - s[1, 1] * s[2, 0]
+    det = s[0, 0] * c00 + s[0, 1] * c01 + s[0, 2] * c02
+    si = np.empty((3, 3))
+    si[0, 0], si[1, 0], si[2, 0] = c00 / det, c01 / det, c02 / det
+    si[0, 1] = (s[0, 2] * s[2, 1] - s[0, 1] * s[2, 2]) / det
+    si[1, 1] = (s[0, 0] * s[2, 2] - s[0, 2] * s[2, 0]) / det
+    si[2, 1] = (s[0, 1] * s[2, 0] - s[0, 0] * s[2, 1]) / det
+    si[0, 2] = (s[0, 1] * s[1, 2] - s[0, 2] * s[1, 1]) / det
+    si[1, 2] = (s[0, 2] * s[1, 0] - s[0, 0] * s[1, 2]) / det
+    si[2, 2] = (s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]) / det
+    k = np.zeros((n, 3))
+    for c in range(n):
+        for a in range(3):
+            for b in range(3):
+                k[c, a] += pxz[c, b] * si[b, a]
     y = z - zp
-    x_new = x + k @ y
-    p_new = p - k @ s @ k.T
+    x_new = x.copy()
+    for c in range(n):
+        x_new[c] += k[c, 0] * y[0] + k[c, 1] * y[1] + k[c, 2] * y[2]
+    p_new = np.empty((n, n))
     for a in range(n):
-        for b in range(a):
-            v = 0.5 * (p_new[a, b] + p_new[b, a])
-            p_new[a, b] = v
-            p_new[b, a] = v
+        for b in range(a, n):
+            v = p[a, b] - (k[a, 0] * pxz[b, 0] + k[a, 1] * pxz[b, 1] + k[a, 2] * pxz[b, 2])
+            w = p[b, a] - (k[b, 0] * pxz[a, 0] + k[b, 1] * pxz[a, 1] + k[b, 2] * pxz[a, 2])
+            p_new[a, b] = p_new[b, a] = 0.5 * (v + w)
     return x_new, p_new, s, k, y
 
 
