@@ -16,7 +16,7 @@ from ._calibration import (
     rig_from_parts,
     rig_in_left_frame,
 )
-from ._camera import PinholeCamera, StereoRig, undistort_point
+from ._camera import PinholeCamera, StereoRig, camera_to_pixel, undistort_point
 from ._detect import Blob, DetectorConfig, closest_blob, detect_ball, find_blobs, roi_around
 from ._pipeline import StereoMeasurement, StereoPipeline
 from ._triangulate import Triangulation, Triangulator, triangulate_dlt
@@ -48,5 +48,6 @@ __all__ = [
     "find_blobs",
     "roi_around",
     "triangulate_dlt",
+    "camera_to_pixel",
     "undistort_point",
 ]

@@ -93,15 +93,23 @@ def project_point(p, T_cam_world, K, dist):  # pragma: no cover - compiled
         + T_cam_world[2, 2] * p[2]
         + T_cam_world[2, 3]
     )
+    u, v = camera_to_pixel(X, Y, Z, K, dist)
+    return u, v, Z
+
+
+@numba.njit(cache=True)
+def camera_to_pixel(X, Y, Z, K, dist):  # pragma: no cover - compiled
+    """A camera-frame point → distorted pixel ``(u, v)`` (NaN at or behind the camera), the
+    same arithmetic as :meth:`PinholeCamera.project` after its ``to_cam``."""
     if Z <= 1e-9:
-        return np.nan, np.nan, Z
+        return np.nan, np.nan
     x, y = X / Z, Y / Z
     k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
     r2 = x * x + y * y
     radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
     xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
     yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    return K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2], Z
+    return K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]
 
 
 @dataclass(frozen=True, eq=False)

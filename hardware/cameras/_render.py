@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from core import look_at, rot_x, rot_y
-from core.vision import PinholeCamera, undistort_point
+from core.vision import PinholeCamera, camera_to_pixel, undistort_point
 
 FloatArray = npt.NDArray[np.float64]
 ImageU8 = npt.NDArray[np.uint8]
@@ -103,28 +103,13 @@ _EXACT_MARGIN_PX = 0.1
 
 
 @numba.njit(cache=True)
-def _pixel(X, Y, Z, K, dist):  # pragma: no cover - compiled
-    """A camera-frame point → distorted pixel, the arithmetic of ``PinholeCamera.project``
-    after its ``to_cam`` (so the same pixel to the bit)."""
-    if Z <= 1e-9:
-        return np.nan, np.nan
-    x, y = X / Z, Y / Z
-    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    return K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]
-
-
-@numba.njit(cache=True)
 def _ball_pixels(pc, pcx, pcy, K, dist, centres, radii):  # pragma: no cover - compiled
     """Camera-frame ball centres and their edge points along the camera's x and y axes →
     (K, 2) pixel centres and (K,) radii, as ``CameraRenderer.ball_samples_px``."""
     for i in range(pc.shape[0]):
-        u, v = _pixel(pc[i, 0], pc[i, 1], pc[i, 2], K, dist)
-        ux, vx = _pixel(pcx[i, 0], pcx[i, 1], pcx[i, 2], K, dist)
-        uy, vy = _pixel(pcy[i, 0], pcy[i, 1], pcy[i, 2], K, dist)
+        u, v = camera_to_pixel(pc[i, 0], pc[i, 1], pc[i, 2], K, dist)
+        ux, vx = camera_to_pixel(pcx[i, 0], pcx[i, 1], pcx[i, 2], K, dist)
+        uy, vy = camera_to_pixel(pcy[i, 0], pcy[i, 1], pcy[i, 2], K, dist)
         centres[i, 0] = u
         centres[i, 1] = v
         ax, bx = ux - u, vx - v

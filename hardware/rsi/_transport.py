@@ -124,17 +124,17 @@ class InProcessTransport:
         handler = self._handler
         if handler is None:
             raise RuntimeError("InProcessTransport: no responder attached (start() it first)")
-        source = ("in-process", controller.session)
         if self.encode:
-            data = controller.step(t)
-            if data is None:
-                return None
-            reply = handler.handle(data, t, source)
-            controller.receive(reply, t)
-            return reply
-        frame = controller.step_frame(t)
-        if frame is None:
+            step, answer, receive = controller.step, handler.handle, controller.receive
+        else:
+            step, answer, receive = (
+                controller.step_frame,
+                handler.handle_frame,
+                controller.receive_frame,
+            )
+        sent = step(t)
+        if sent is None:
             return None
-        sen = handler.handle_frame(frame, t, source)
-        controller.receive_frame(sen, t)
-        return sen
+        reply = answer(sent, t, ("in-process", controller.session))  # type: ignore[arg-type]
+        receive(reply, t)  # type: ignore[arg-type]
+        return reply
