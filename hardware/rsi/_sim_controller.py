@@ -6,10 +6,12 @@ the percentage-over-a-window criterion is not modelled), stops on an ``Error:`` 
 correction beyond its limits and on a pose the arm cannot take; a stopped controller stays
 stopped until ``restart()``. Motion: every new commanded pose becomes the goal after its own
 dead time, then the racket approaches it as fast as speed and acceleration limits allow, with
-a small random bend of the path and speed per command; joints from inverse kinematics.
+a small random bend of the path and speed per command; joints from inverse kinematics. Every
+motion step goes to a ring the simulated world reads the racket's path from (``track``).
 
-Batch: the owner calls ``step(t)`` each cycle and hands the reply to ``receive``. Live:
-``start(address)`` runs the same on the ``sim-kuka`` thread over UDP.
+Batch: the owner calls ``step(t)`` each cycle and hands the reply to ``receive`` (or, without
+the XML, ``step_frame`` and ``receive_frame``). Live: ``start(address)`` runs the same on the
+``sim-kuka`` thread over UDP.
 """
 
 from __future__ import annotations
