@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
+import orjson
 from mcap.writer import CompressionType, Writer
 
 from core import abc_to_matrix, matrix_to_quat_wxyz, wxyz_to_xyzw
@@ -278,6 +279,11 @@ MAX_TIME_S = 9.0e9  # MCAP log times are uint64 ns (2^64 ns ≈ 1.8e10 s)
 # sleep(0) need not hand it over (the writer may retake it at once); a short sleep does.
 _BATCH = 4
 _YIELD_S = 2e-4
+# Paced by the loop (``idle()`` after each frame): the writer runs in the gap before the next
+# frame, for at most _IDLE_BUDGET_S of work, and never yields meanwhile (nothing is waiting).
+# Without a call to idle() for _PACED_S it falls back to polling every ``_poll_s``.
+_IDLE_BUDGET_S = 4e-3
+_PACED_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -318,19 +324,14 @@ def _plain(obj: Any) -> Any:
     raise TypeError(f"cannot encode a {type(obj).__name__} as JSON")
 
 
-def _numpy_default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    raise TypeError(f"cannot encode a {type(obj).__name__} as JSON")
-
-
 def encode_json(payload: dict) -> bytes:
-    """A payload dict → compact UTF-8 JSON; numpy arrays become lists, NaN/inf become null."""
+    """A payload dict → compact UTF-8 JSON; numpy arrays become lists, NaN/inf become null.
+
+    orjson first: the standard library's float formatting costs ~2 µs a number here, so a
+    Foxglove scene with its trail (10 KB) took 1.2 ms of the GIL, orjson 0.07 ms."""
     try:
-        text = json.dumps(payload, separators=(",", ":"), allow_nan=False, default=_numpy_default)
-    except (TypeError, ValueError):  # NaN/inf somewhere, or a type only _plain can tell
+        return orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY)
+    except TypeError:  # a type orjson does not take (a non-contiguous array, a tuple key)
         text = json.dumps(_plain(payload), separators=(",", ":"), allow_nan=False)
     return text.encode("utf-8")
 
@@ -724,6 +725,7 @@ class Recorder:
         self._poll_s = min(0.01, settings.flush_interval_s / 5.0)
         self._stop = threading.Event()
         self._wake = threading.Event()
+        self._idle_at = -math.inf  # the loop's last idle() (monotonic s)
         self._thread: threading.Thread | None = None
 
     # -- lifecycle (any thread) --------------------------------------------------------
@@ -838,6 +840,12 @@ class Recorder:
         self._queue.append((topic, t, image.copy()))
         return True
 
+    def idle(self) -> None:
+        """The caller (the real-time loop) is done until its next frame: the writer works
+        now, in that gap, instead of competing with the loop for the GIL mid-frame."""
+        self._idle_at = time.monotonic()
+        self._wake.set()
+
     def _anchor(self, clock: _RunClock, t: Any) -> None:
         """Tie the run's clock to the wall clock at its first message (rare path)."""
         if not _usable_time(t):
@@ -874,10 +882,12 @@ class Recorder:
     def _writer_main(self) -> None:
         last_flush = time.monotonic()
         while True:
-            self._wake.wait(self._poll_s)
+            paced = time.monotonic() - self._idle_at < _PACED_S
+            self._wake.wait(_PACED_S if paced else self._poll_s)
             self._wake.clear()
             stopping = self._stop.is_set()
-            self._drain()
+            paced = not stopping and time.monotonic() - self._idle_at < _PACED_S
+            self._drain(time.monotonic() + _IDLE_BUDGET_S if paced else None)
             now = time.monotonic()
             if self._run is not None and now - last_flush >= self.settings.flush_interval_s:
                 self._guarded(self._flush)
@@ -887,9 +897,12 @@ class Recorder:
         if self._run is not None:
             self._guarded(lambda: self._finish(datetime.now(UTC), None))
 
-    def _drain(self) -> None:
+    def _drain(self, until: float | None) -> None:
+        """Write what is queued; paced (``until``: monotonic s), stop at that time."""
         n = 0
         while self._queue:
+            if until is not None and time.monotonic() > until:
+                return  # the rest waits for the loop's next idle()
             channel, t, payload = self._queue.popleft()
             if channel == _BEGIN:
                 self._guarded(lambda t=t, payload=payload: self._open(t, *payload))
@@ -910,7 +923,7 @@ class Recorder:
                     with self._count_lock:
                         self._images_queued -= 1
             n += 1
-            if n % _BATCH == 0:
+            if until is None and n % _BATCH == 0:
                 time.sleep(_YIELD_S)  # let the real-time loop take the GIL
 
     def _guarded(self, action) -> None:

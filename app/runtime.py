@@ -787,6 +787,8 @@ class Runtime:
                         loop.tick(now)
                     self._check_devices(now)
                     self._state = self._snapshot(now)
+                if frame is not None and self.recorder is not None:
+                    self.recorder.idle()  # its writer runs in the gap before the next frame
             except Exception:  # the loop survives anything; the error is logged and counted
                 loop.errors += 1
                 log.exception("loop iteration failed")

@@ -581,3 +581,44 @@ def test_begin_run_with_the_callers_clock_anchors_log_times_exactly(tmp_path):
     assert before - 100 * 10**9 <= offset <= after - 100 * 10**9
     ((_, _, _, _, log_ns, payload),) = msgs
     assert log_ns == offset + 103_250_000_000 and payload["t_mono"] == 103.25
+
+
+def test_paced_by_the_loop_the_writer_keeps_up_and_finishes_runs(tmp_path, monkeypatch):
+    """With the loop calling idle() after each frame, the writer works only in those gaps
+    (a small budget each): every message still lands, in order, and a run still ends."""
+    monkeypatch.setattr(recorder_module, "_IDLE_BUDGET_S", 2e-4)  # a few messages per gap
+    rec = make_recorder(tmp_path)
+    rec.start()
+    try:
+        rec.begin_run({"paced": True})
+        messages = run_messages(frames=60)
+        for i in range(0, len(messages), 8):  # one frame's messages, then the loop is idle
+            for channel, t, payload in messages[i : i + 8]:
+                assert rec.record(channel, t, payload)
+            rec.idle()
+            time.sleep(0.002)
+        deadline = time.monotonic() + 10.0
+        while rec.stats.queued and time.monotonic() < deadline:
+            rec.idle()
+            time.sleep(0.002)
+        assert rec.stats.queued == 0
+        recording_id = rec.end_run()
+    finally:
+        rec.stop()
+    assert recording_id is not None and rec.stats.dropped == 0
+    with open(tmp_path / f"{recording_id}.mcap", "rb") as f:
+        topics = [c.topic for _, c, _ in make_reader(f).iter_messages(log_time_order=False)]
+    written = [t for t in topics if t in RECORDED_CHANNELS]
+    assert written == [channel for channel, _, _ in messages]
+
+
+def test_encode_json_takes_numpy_and_turns_non_finite_into_null():
+    data = recorder_module.encode_json(
+        {
+            "a": np.array([1.5, np.nan]),
+            "b": np.float64(np.inf),
+            "c": np.arange(6.0).reshape(2, 3)[:, 0],  # not contiguous: the fallback path
+            "d": [np.int64(3), -np.inf],
+        }
+    )
+    assert json.loads(data) == {"a": [1.5, None], "b": None, "c": [0.0, 3.0], "d": [3, None]}
