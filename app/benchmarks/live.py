@@ -131,6 +131,7 @@ async def _http_load(base: str, rate_hz: float, stop: threading.Event, out: dict
         while not stop.is_set():
             t_next += 1.0 / rate_hz
             task = asyncio.create_task(one(k))
+            out["sent"] += 1
             pending.add(task)
             task.add_done_callback(pending.discard)
             k += 1
@@ -211,8 +212,8 @@ def _phase(settings: Settings, duration_s: float, loaded: bool, folder: Path) ->
 
     serve = _Serve(settings, folder)
     load: dict[str, Any] = {
-        "reads": 0, "refused": 0, "accepted_writes": 0, "failed": 0, "errors_5xx": 0,
-        "ws_messages": 0,
+        "sent": 0, "reads": 0, "refused": 0, "accepted_writes": 0, "failed": 0,
+        "errors_5xx": 0, "ws_messages": 0,
     }  # fmt: skip
     stop = threading.Event()
     threads: list[threading.Thread] = []
@@ -248,11 +249,15 @@ def _phase(settings: Settings, duration_s: float, loaded: bool, folder: Path) ->
                 ]
                 for th in threads:
                     th.start()
+            t_load = time.monotonic()
             time.sleep(duration_s)
             stop.set()
             for th in threads:
                 th.join(timeout=60)
             m = client.get(f"{serve.base}/api/metrics").json()
+            if loaded:  # what the server really answered: the set rate is only what was sent
+                answered = sum(load[k] for k in ("reads", "refused", "accepted_writes"))
+                load["http_answered_per_s"] = round(answered / (time.monotonic() - t_load), 1)
     finally:
         stop.set()
         serve.stop()
@@ -297,6 +302,7 @@ def summary(r: dict[str, Any]) -> str:
         f"RSI late {r['rsi_late']} of {r['rsi_cycles']} (p99 {r['rsi_reply_us_p99']:.0f} µs), "
         f"loop p50/p99 {r['loop_latency_us_p50']:.0f}/{r['loop_latency_us_p99']:.0f} µs, "
         f"frame age p99 {r['frame_age_ms_p99']:.1f} ms, watchdog trips {r['watchdog_trips']}, "
-        f"bounces {r['bounces']}, lost {r['balls_lost']} | unloaded: late {u['rsi_late']}, "
+        f"bounces {r['bounces']}, lost {r['balls_lost']}, HTTP sent {r['load']['sent']} "
+        f"answered {r['load']['http_answered_per_s']}/s | unloaded: late {u['rsi_late']}, "
         f"loop p99 {u['loop_latency_us_p99']:.0f} µs, lost {u['balls_lost']}"
     )
