@@ -26,6 +26,7 @@ from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from core import Settings
+from core.errors import JugglerError
 
 TOKEN_BYTES = 24  # 32 URL-safe characters
 MIN_TOKEN_LENGTH = 16
@@ -38,7 +39,7 @@ _BEARER = HTTPBearer(auto_error=False, description="the API token (see `juggler 
 BEARER_SCHEME = "HTTPBearer"  # its name in the OpenAPI document's security requirements
 
 
-class AuthError(ValueError):
+class AuthError(JugglerError, ValueError):
     """A token or bind address that cannot be used; the message says why."""
 
 

@@ -29,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from core import Settings, abc_to_matrix, look_at, make_transform, matrix_to_abc, rot_x, rot_y
+from core.errors import JugglerError
 from core.settings import CameraSettings
 from core.vision import (
     CalibrationError,
@@ -64,7 +65,7 @@ ROBOT_COLUMNS = (
 )
 
 
-class CalibrationFileError(ValueError):
+class CalibrationFileError(JugglerError, ValueError):
     """A calibration, image or sample file that cannot be used; the message says why."""
 
 

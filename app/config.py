@@ -15,6 +15,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from core.errors import JugglerError
 from core.settings import Settings
 
 ENV_PREFIX = "JUGGLER_"
@@ -29,7 +30,7 @@ ENV_ALIASES = {
 }
 
 
-class SettingsError(ValueError):
+class SettingsError(JugglerError, ValueError):
     """A settings file, variable or flag that cannot be used; the message says why."""
 
 

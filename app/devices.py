@@ -16,12 +16,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from core import Settings
+from core.errors import JugglerError
 from hardware.cameras import CameraError, CameraPair, open_camera_pair
 from hardware.rsi import RsiResponder, RsiResponderProcess, open_responder
 from hardware.sim import SimulatedRig
 
 
-class DeviceError(RuntimeError):
+class DeviceError(JugglerError, RuntimeError):
     """A device that cannot be used; one line that names the setting to check."""
 
 

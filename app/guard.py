@@ -33,6 +33,7 @@ from urllib.parse import urlsplit
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from core.errors import JugglerError
 from core.settings import ServerSettings
 
 from .auth import ApiToken, is_loopback
@@ -132,7 +133,7 @@ class RouteRule:
     limit: int  # largest body, bytes
 
 
-class _BodyTooLarge(Exception):
+class _BodyTooLarge(JugglerError):
     pass
 
 
@@ -315,7 +316,7 @@ def handshake_check(hosts: HostPolicy) -> Callable[[Any, Any], Any]:
     return check
 
 
-class ViserGuardMissing(RuntimeError):
+class ViserGuardMissing(JugglerError, RuntimeError):
     """viser built its server without the call ``guarded_viser_server`` wraps."""
 
 

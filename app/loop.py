@@ -27,7 +27,7 @@ import numpy.typing as npt
 
 from core import Settings
 from core.control import Juggler, MoveScript, Phase
-from core.events import THROW_EVENTS, EventKind
+from core.events import THROW_EVENTS, EventKind, LossReason
 from core.prediction import ImpactPrediction, NoPrediction
 from core.safety import GapTracker, RacketSetpoint, SafetyEnvelope, Watchdog, derived_timeout
 from core.vision import Blob, StereoMeasurement, StereoPipeline, StereoRig
@@ -215,7 +215,7 @@ class ControlLoop:
         self.prediction: ImpactPrediction | NoPrediction | None = None
         self.throw_id = 0
         self.throws = ThrowLog()
-        self.lost_reason: str | None = None  # why the juggler last lost the ball
+        self.lost_reason: LossReason | None = None  # why the juggler last lost the ball
         self.t = 0.0
         self.frames = 0
         self.errors = 0
@@ -504,7 +504,7 @@ class ControlLoop:
             if ev.kind is EventKind.BOUNCE:
                 self.throws.bounced(self.throw_id, self.juggler.bounces)
             elif ev.kind is EventKind.LOST:
-                self.lost_reason = ev.detail.removeprefix("lost: ")
+                self.lost_reason = ev.loss
                 self.throws.ended(self.throw_id, ev.t, ev.detail, lost=True)
             if ev.kind in THROW_EVENTS:
                 bounces = 0 if ev.kind is EventKind.START else self.juggler.bounces

@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
+from core.errors import JugglerError
 from core.prediction import ImpactPrediction
 from core.settings import AirSettings, ControllerSettings, PredictorSettings, TargetX, TargetY
 
@@ -41,7 +42,7 @@ class Mode(StrEnum):
     FAULT = "fault"
 
 
-class TransitionRefused(Exception):
+class TransitionRefused(JugglerError):
     """A command the state machine does not allow now; ``str()`` is the reason (→ HTTP 409)."""
 
 

@@ -1,4 +1,5 @@
-"""What the juggling state machine reports (``core.control.JugglerEvent.kind``).
+"""What the juggling state machine reports (``core.control.JugglerEvent``: its ``kind`` and,
+for a lost ball, its ``loss``).
 
 A module of its own, free of the predictors, so the recordings store can name the recorded
 ``/throw`` events without importing the controller. The values are the strings recordings
@@ -29,3 +30,12 @@ THROW_EVENTS: tuple[EventKind, ...] = (
     EventKind.LOST,
 )
 """The events recorded on ``/throw``, in a throw's order."""
+
+
+class LossReason(StrEnum):
+    """Why the juggler lost a ball (``JugglerEvent.loss`` of a LOST event). The values are
+    what evaluations report per drop."""
+
+    NOT_SEEN = "ball not seen"  # no measurement for UNSEEN_S while tracking or juggling
+    PASSED = "missed: the ball passed the racket"  # past the planned impact, or below the plane
+    NO_REBOUND = "missed: no rebound seen"  # the stroke went out; no rise followed

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from .errors import JugglerError
 
-class FaultSpecError(ValueError):
+
+class FaultSpecError(JugglerError, ValueError):
     """A fault specification that cannot be parsed; ``str()`` names the offending part."""
 
 

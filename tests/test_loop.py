@@ -142,7 +142,7 @@ def test_throw_events_follow_the_event_kind_not_its_wording():
     """The recorded /throw events and the throw log come from ``JugglerEvent.kind``; the
     free-text detail may say anything."""
     from core.control import JugglerEvent, Phase
-    from core.events import THROW_EVENTS, EventKind
+    from core.events import THROW_EVENTS, EventKind, LossReason
 
     rec = RecorderSpy()
     loop = ControlLoop(Settings(), LinkSpy(), recorder=rec)
@@ -157,7 +157,7 @@ def test_throw_events_follow_the_event_kind_not_its_wording():
         JugglerEvent(0.2, EventKind.STROKE, "lost? caught? no: a stroke"),
         JugglerEvent(0.5, EventKind.CAUGHT, "lost in wonder", Phase.JUGGLING),
         JugglerEvent(0.5, EventKind.BOUNCE, "first catch"),
-        JugglerEvent(0.9, EventKind.LOST, "tracking: no more", Phase.LOST),
+        JugglerEvent(0.9, EventKind.LOST, "tracking: no more", Phase.LOST, LossReason.NOT_SEEN),
     ]
     loop._sync_phase(1.0)
     throws = [(t, p) for c, t, p in rec.messages if c == "/throw"]
@@ -169,5 +169,6 @@ def test_throw_events_follow_the_event_kind_not_its_wording():
     ]
     record = loop.throws.get(7)
     assert record.lost and record.caught and record.end == "tracking: no more"
+    assert loop.lost_reason is LossReason.NOT_SEEN  # from the event's field, not its text
     # the recorded strings are the recordings' (tests/data holds one made before the enum)
     assert [k.value for k in THROW_EVENTS] == ["start", "caught", "bounce", "lost"]

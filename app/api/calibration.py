@@ -42,6 +42,7 @@ from app.calibration import RobotSamples, calibrate_robot_samples, current_calib
 from app.guard import BODY_LIMIT_KEY
 from app.state import TransitionRefused
 from core import Settings
+from core.errors import JugglerError
 
 from .control import REFUSED, UNAUTHORIZED
 from .models import (
@@ -175,7 +176,7 @@ def list_images(folder: Path) -> list[CalibrationImage]:
     return out
 
 
-class NameTaken(Exception):
+class NameTaken(JugglerError):
     """Something that is not a regular file (a link, a folder) has the image's name."""
 
 

@@ -25,6 +25,7 @@ from pydantic import (
 
 from app.state import Mode, SystemState, TunableParams
 from core import Throw
+from core.errors import JugglerError
 from core.faults import (
     FAULT_SPEC_PATTERN,
     MAX_SPEC_CHARS,
@@ -242,9 +243,17 @@ class ParamsIn(TunableParams):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
-class ThrowsFileError(ValueError):
-    """A throws file (``--throws-file``, scripted throws) that cannot be used; the message
-    names the file, the throw (its index) and the field."""
+class ThrowsFileError(JugglerError, ValueError):
+    """A throws file (``--throws-file``, scripted throws) that cannot be used:
+    ``origin: [throw i: ]problem``, the problem naming the field."""
+
+    def __init__(self, origin: str, problem: str, throw: int | None = None) -> None:
+        super().__init__(origin, problem, throw)
+        self.origin, self.problem, self.throw = origin, problem, throw
+
+    def __str__(self) -> str:
+        where = self.origin if self.throw is None else f"{self.origin}: throw {self.throw}"
+        return f"{where}: {self.problem}"
 
 
 _AXES = {"position": "xyz", "velocity": "xyz", "spin": "xyz"}
@@ -263,22 +272,20 @@ def parse_throws(text: str, origin: str = "throws file") -> list[Throw]:
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ThrowsFileError(f"{origin}: not valid JSON: {exc}") from None
+        raise ThrowsFileError(origin, f"not valid JSON: {exc}") from None
     items = data if isinstance(data, list) else [data]
     if not items:
-        raise ThrowsFileError(f"{origin}: no throws in it")
+        raise ThrowsFileError(origin, "no throws in it")
     throws = []
     for i, item in enumerate(items):
         if not isinstance(item, dict):
-            raise ThrowsFileError(
-                f"{origin}: throw {i}: expected an object with position, velocity and spin"
-            )
+            raise ThrowsFileError(origin, "expected an object with position, velocity and spin", i)
         try:
             throws.append(ThrowIn.model_validate(item).to_throw())
         except ValidationError as exc:
             first = exc.errors()[0]
             raise ThrowsFileError(
-                f"{origin}: throw {i}: {_field(tuple(first['loc']))}: {first['msg']}"
+                origin, f"{_field(tuple(first['loc']))}: {first['msg']}", i
             ) from None
     return throws
 

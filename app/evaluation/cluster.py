@@ -20,11 +20,13 @@ from typing import Any, TypeVar
 import numpy as np
 from tqdm import tqdm
 
+from core.errors import JugglerError
+
 T = TypeVar("T")
 R = TypeVar("R")
 
 
-class ClusterError(RuntimeError):
+class ClusterError(JugglerError, RuntimeError):
     """The cluster could not be started or reached; the message says which and why."""
 
 

@@ -42,9 +42,9 @@ def load_throws(path: Path) -> list[Throw]:
     try:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as exc:
-        raise ThrowsFileError(f"{path}: cannot read: {exc.strerror}") from None
+        raise ThrowsFileError(str(path), f"cannot read: {exc.strerror}") from None
     except UnicodeDecodeError as exc:
-        raise ThrowsFileError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+        raise ThrowsFileError(str(path), f"not UTF-8 text (byte {exc.start})") from None
     return parse_throws(text, str(path))
 
 
@@ -150,8 +150,8 @@ class JugglingBench:
             return "too little impulse: ball lying on the racket"
         if hits and not self._lands_in_zone(hits[-1]):
             return "hit out of the work zone"
-        reason = loop.lost_reason
-        return reason or "ball fell past the racket"
+        loss = loop.lost_reason
+        return "ball fell past the racket" if loss is None else loss.value
 
     def juggle(
         self,

@@ -28,6 +28,7 @@ from scipy import stats
 from tqdm import tqdm
 
 from core import FlightModel, Settings, sample_throw
+from core.errors import JugglerError
 from core.prediction import (
     FlightFit,
     ImpactPrediction,
@@ -64,8 +65,16 @@ MAX_PLANE_M = 100.0  # offline planes: any height a recording can have
 MEASUREMENT_NOISE_M = 0.0015
 
 
-class TrajectoryFileError(ValueError):
-    """A trajectory CSV that cannot be used; the message names the file and line."""
+class TrajectoryFileError(JugglerError, ValueError):
+    """A trajectory CSV (or its folder) that cannot be used: ``path[:line]: problem``."""
+
+    def __init__(self, path: str | Path, problem: str, line: int | None = None) -> None:
+        super().__init__(str(path), problem, line)  # the arguments: it pickles to a worker
+        self.path, self.problem, self.line = str(path), problem, line
+
+    def __str__(self) -> str:
+        where = self.path if self.line is None else f"{self.path}:{self.line}"
+        return f"{where}: {self.problem}"
 
 
 def read_trajectory_csv(path: str | Path) -> tuple[FloatArray, FloatArray]:
@@ -79,7 +88,7 @@ def read_trajectory_csv(path: str | Path) -> tuple[FloatArray, FloatArray]:
     try:
         text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        raise TrajectoryFileError(f"{p}: cannot be read: {exc}") from None
+        raise TrajectoryFileError(p, f"cannot be read: {exc}") from None
     order = [0, 1, 2, 3]
     rows: list[list[float]] = []
     last_t = -math.inf
@@ -92,21 +101,21 @@ def read_trajectory_csv(path: str | Path) -> tuple[FloatArray, FloatArray]:
             order = _header_order(cells, p, lineno)
             continue
         if len(cells) < 4:
-            raise TrajectoryFileError(f"{p}:{lineno}: expected 4 columns t,x,y,z, got {len(cells)}")
+            raise TrajectoryFileError(p, f"expected 4 columns t,x,y,z, got {len(cells)}", lineno)
         try:
             vals = [float(cells[i]) for i in order]
         except ValueError:
-            raise TrajectoryFileError(f"{p}:{lineno}: not a number in {line!r}") from None
+            raise TrajectoryFileError(p, f"not a number in {line!r}", lineno) from None
         if not all(math.isfinite(v) for v in vals):
-            raise TrajectoryFileError(f"{p}:{lineno}: value is NaN or infinite in {line!r}")
+            raise TrajectoryFileError(p, f"value is NaN or infinite in {line!r}", lineno)
         if vals[0] <= last_t:
             raise TrajectoryFileError(
-                f"{p}:{lineno}: time {vals[0]} does not increase (previous {last_t})"
+                p, f"time {vals[0]} does not increase (previous {last_t})", lineno
             )
         last_t = vals[0]
         rows.append(vals)
     if len(rows) < 2:
-        raise TrajectoryFileError(f"{p}: need at least 2 samples, got {len(rows)}")
+        raise TrajectoryFileError(p, f"need at least 2 samples, got {len(rows)}")
     arr = np.array(rows)
     return arr[:, 0], arr[:, 1:4]
 
@@ -131,7 +140,7 @@ def _header_order(cells: list[str], path: Path, lineno: int) -> list[int]:
     missing = [c for c in ("t", "x", "y", "z") if c not in names]
     if missing:
         raise TrajectoryFileError(
-            f"{path}:{lineno}: header {','.join(cells)!r} lacks column(s) {','.join(missing)}"
+            path, f"header {','.join(cells)!r} lacks column(s) {','.join(missing)}", lineno
         )
     return [names.index(c) for c in ("t", "x", "y", "z")]
 
@@ -203,7 +212,7 @@ def load_recorded(path: Path, skip_samples: int = DATA_SKIP_SAMPLES) -> Recorded
     t, p = read_trajectory_csv(path)
     t, p = t[skip_samples:], p[skip_samples:]
     if t.size < 3:
-        raise RecordedFlightError(f"{path.name}: {t.size} samples after the first {skip_samples}")
+        raise RecordedFlightError(path.name, f"{t.size} samples after the first {skip_samples}")
     end = first_bounce(p[:, 2])
     return RecordedFlight(t[: end + 1], p[: end + 1], path.name)
 
@@ -212,10 +221,10 @@ def recorded_files(data_dir: str | Path) -> list[Path]:
     """The flight files of a data folder: every ``*.csv`` but ``index.csv``, sorted."""
     d = Path(data_dir)
     if not d.is_dir():
-        raise TrajectoryFileError(f"{d}: not a directory")
+        raise TrajectoryFileError(d, "not a directory")
     files = sorted(f for f in d.glob("*.csv") if f.name != "index.csv")
     if not files:
-        raise TrajectoryFileError(f"{d}: no trajectory CSV files")
+        raise TrajectoryFileError(d, "no trajectory CSV files")
     return files
 
 

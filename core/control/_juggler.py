@@ -17,7 +17,7 @@ from enum import StrEnum
 import numpy as np
 import numpy.typing as npt
 
-from ..events import EventKind
+from ..events import EventKind, LossReason
 from ..prediction import ImpactPrediction, NoPrediction, bounce_prior, make_predictor
 from ..settings import Settings
 from ._pid import ImpactPid, tilted_direction
@@ -52,12 +52,14 @@ _ENTERED = {
 @dataclass(frozen=True)
 class JugglerEvent:
     """Something the application records or shows: what happened (``kind``), for people
-    (``detail``, free text: never parse it), and the phase entered if the phase changed."""
+    (``detail``, free text: never parse it), the phase entered if the phase changed, and
+    why the ball was lost (``loss``, LOST events only)."""
 
     t: float
     kind: EventKind
     detail: str
     phase: Phase | None = None
+    loss: LossReason | None = None
 
 
 class Juggler:
@@ -128,7 +130,7 @@ class Juggler:
             and self._committed
             and (t > self.stroke.t_impact + MISS_AFTER_S or p_world[2] < z_i - BELOW_PLANE_M)
         ):
-            self._lose(t, "missed: the ball passed the racket")
+            self._lose(t, LossReason.PASSED)
             return None
         self._last_seen, self._last_z = t, float(p_world[2])
         result = self.predictor.update(t, np.asarray(p_world, dtype=np.float64), cov)
@@ -171,30 +173,32 @@ class Juggler:
         face = s.controller.impact_height_m - s.ball.radius_m
         return face - 0.5 * s.robot.max_accel_m_s2 * tau_peak**2
 
-    def _set_phase(self, t: float, phase: Phase, reason: str) -> None:
+    def _set_phase(
+        self, t: float, phase: Phase, reason: str, loss: LossReason | None = None
+    ) -> None:
         if phase is not self.phase:
             kind = _ENTERED.get(phase, EventKind.PHASE)
-            self.events.append(JugglerEvent(t, kind, f"{phase.value}: {reason}", phase))
+            self.events.append(JugglerEvent(t, kind, f"{phase.value}: {reason}", phase, loss))
         self.phase = phase
         self._phase_since = t
 
-    def _lose(self, t: float, reason: str) -> None:
+    def _lose(self, t: float, loss: LossReason) -> None:
         self.stroke = None
         self._committed = False
-        self._set_phase(t, Phase.LOST, reason)
+        self._set_phase(t, Phase.LOST, loss.value, loss)
 
     def _check_timeouts(self, t: float) -> None:
         if self.phase is Phase.LOST and t - self._phase_since >= LOST_HOLD_S:
             self._set_phase(t, Phase.WAITING, "ready for a throw")
         elif self.phase in (Phase.TRACKING, Phase.JUGGLING):
             if t - self._last_seen > UNSEEN_S:
-                self._lose(t, "ball not seen")
+                self._lose(t, LossReason.NOT_SEEN)
             elif (
                 self.stroke is not None
                 and self._committed
                 and (t > self.stroke.t_impact + MISS_AFTER_S + UNSEEN_S)
             ):
-                self._lose(t, "missed: no rebound seen")
+                self._lose(t, LossReason.NO_REBOUND)
 
     def _hit_seen(self, t: float, p_world: FloatArray) -> bool:
         """A rise between two frames near or after the planned impact of a given stroke."""

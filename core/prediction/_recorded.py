@@ -25,6 +25,8 @@ import numpy.typing as npt
 from scipy.interpolate import make_smoothing_spline
 from scipy.optimize import brentq
 
+from ..errors import JugglerError
+
 FloatArray = npt.NDArray[np.float64]
 
 BOUNCE_DROP_M = 0.1  # a bounce is a local minimum at least this far below the apex
@@ -36,8 +38,15 @@ _SCAN_S = 0.001  # the crossing search samples the spline this finely before ref
 SMOOTHING_S = 0.03  # the smoothing spline's equivalent kernel width
 
 
-class RecordedFlightError(ValueError):
-    """A recorded flight that cannot be used or placed; the message says why."""
+class RecordedFlightError(JugglerError, ValueError):
+    """A recorded flight that cannot be used or placed: ``name: problem``."""
+
+    def __init__(self, name: str, problem: str) -> None:
+        super().__init__(name, problem)  # the arguments: it pickles to a worker
+        self.name, self.problem = name, problem
+
+    def __str__(self) -> str:
+        return f"{self.name}: {self.problem}"
 
 
 def first_bounce(z: FloatArray) -> int:
@@ -77,22 +86,23 @@ class RecordedFlight:
         t = np.asarray(t, dtype=np.float64)
         p = np.asarray(p, dtype=np.float64)
         if t.ndim != 1 or p.shape != (t.size, 3):
-            raise RecordedFlightError(f"{name}: need times (K,) and positions (K, 3)")
+            raise RecordedFlightError(name, "need times (K,) and positions (K, 3)")
         if t.size < MIN_SAMPLES:
             raise RecordedFlightError(
-                f"{name}: {t.size} samples before the bounce, need at least {MIN_SAMPLES}"
+                name, f"{t.size} samples before the bounce, need at least {MIN_SAMPLES}"
             )
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
-            raise RecordedFlightError(f"{name}: samples are not all finite")
+            raise RecordedFlightError(name, "samples are not all finite")
         steps = np.diff(t)
         if np.any(steps <= 0.0):
-            raise RecordedFlightError(f"{name}: times do not increase")
+            raise RecordedFlightError(name, "times do not increase")
         worst = int(np.argmax(steps))
         limit = max(MAX_GAP_S, MAX_GAP_STEPS * float(np.median(steps)))
         if steps[worst] > limit:
             raise RecordedFlightError(
-                f"{name}: a gap of {steps[worst] * 1e3:.0f} ms in the samples at "
-                f"t = {t[worst]:.3f} s (at most {limit * 1e3:.0f} ms)"
+                name,
+                f"a gap of {steps[worst] * 1e3:.0f} ms in the samples at "
+                f"t = {t[worst]:.3f} s (at most {limit * 1e3:.0f} ms)",
             )
         self.name = name
         self.t_data = t
@@ -243,20 +253,22 @@ class RecordedFlight:
             plane_z = low + room_below_m
             if plane_z >= float(zz[top]) - 0.02:
                 raise RecordedFlightError(
-                    f"{name}: falls only {zz[top] - low:.3f} m after its highest point, "
+                    name,
+                    f"falls only {zz[top] - low:.3f} m after its highest point, "
                     f"need {room_below_m + 0.02:.2f} m to cross a plane with "
-                    f"{room_below_m:.2f} m of path below it"
+                    f"{room_below_m:.2f} m of path below it",
                 )
         elif not math.isfinite(plane_z):
-            raise RecordedFlightError(f"{name}: the plane height must be finite")
+            raise RecordedFlightError(name, "the plane height must be finite")
         elif plane_z - low < room_below_m:
             raise RecordedFlightError(
-                f"{name}: the path ends {plane_z - low:.3f} m below z = {plane_z:.3f} m, "
-                f"need {room_below_m:.2f} m of path below the plane"
+                name,
+                f"the path ends {plane_z - low:.3f} m below z = {plane_z:.3f} m, "
+                f"need {room_below_m:.2f} m of path below the plane",
             )
         cross = self.transformed(0.0, np.zeros(3), 0.0).crossing(plane_z)
         if cross is None:
-            raise RecordedFlightError(f"{name}: no downward crossing of z = {plane_z:.3f} m")
+            raise RecordedFlightError(name, f"no downward crossing of z = {plane_z:.3f} m")
         vx, vy = float(cross.velocity[0]), float(cross.velocity[1])
         # aim the horizontal velocity along -x; a nearly vertical drop keeps its heading
         rotation = math.pi - math.atan2(vy, vx) if math.hypot(vx, vy) > 1e-3 else 0.0
@@ -266,7 +278,7 @@ class RecordedFlight:
         _, p_world = moved.samples
         above = np.nonzero(p_world[:, 2] > floor_z)[0]
         if above.size == 0 or self.t_data[above[0]] >= cross.t:
-            raise RecordedFlightError(f"{name}: once placed, the path is below the floor")
+            raise RecordedFlightError(name, "once placed, the path is below the floor")
         start = float(self.t_data[above[0]])
         out = moved.transformed(rotation, offset, release_t - start)
         out._first = start

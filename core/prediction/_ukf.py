@@ -1,12 +1,12 @@
 """Unscented Kalman filter on the drag + Magnus model (SPEC 2.2, 3): state ``(p, v, ω)``.
 
-filterpy's ``UnscentedKalmanFilter`` does the bookkeeping (weights, predict, unscented
-transform); the costly parts are compiled equivalents: all sigma points are propagated in
-one numba call instead of one Python ``fx`` call each, the sigma points and the update
-(whose measurement is the position rows of the state) are numba kernels, and the square
-root of ``P`` is a guarded Cholesky (eigenvalue-clipped fallback) so a ``P`` that lost
-definiteness to round-off never raises. The impact comes from the posterior sigma points
-carried to the plane in one more kernel.
+The filter is owned here, every costly step a compiled kernel: the Merwe sigma points
+(with a guarded Cholesky: eigenvalue-clipped fallback, so a ``P`` that lost definiteness to
+round-off never raises), all sigma points propagated in one numba call, the unscented
+transform, and the update for a measurement that is the position rows of the state. The
+equations are filterpy's ``UnscentedKalmanFilter`` with ``MerweScaledSigmaPoints``
+(``app/benchmarks/prediction.py`` runs that reference beside it). The impact comes from the
+posterior sigma points carried to the plane in one more kernel.
 """
 
 from __future__ import annotations
@@ -15,9 +15,8 @@ import math
 
 import numpy as np
 import numpy.typing as npt
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unscented_transform
 
-from .._physics import FlightModel, _propagate_many, propagate
+from .._physics import FlightModel, _propagate_many
 from ._common import (
     GATE_AFTER,
     JITTER,
@@ -39,11 +38,12 @@ from ._types import ImpactPrediction, NoPrediction, Prior
 
 FloatArray = npt.NDArray[np.float64]
 SPIN_PROCESS_STD = 0.01  # rad/s per step: keeps the ω block of P from collapsing
+N_STATE = 9  # p (3) m, v (3) m/s, ω (3) rad/s, world frame
 _JITTER7 = np.eye(7) * JITTER
 
 
 def guarded_sqrt(a: FloatArray) -> FloatArray:
-    """Upper factor ``U`` with ``a = Uᵀ U`` (filterpy's convention: sigma offsets are rows).
+    """Upper factor ``U`` with ``a = Uᵀ U`` (sigma offsets are its rows).
 
     Cholesky of the symmetrised matrix; if that fails, eigenvalues clipped to a floor.
     """
@@ -55,68 +55,85 @@ def guarded_sqrt(a: FloatArray) -> FloatArray:
     return (v * np.sqrt(np.clip(w, floor, None))).T
 
 
-class _SigmaPoints(MerweScaledSigmaPoints):
-    """Merwe points from one compiled kernel; the guarded square root if P is not PD."""
+def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> tuple[FloatArray, FloatArray]:
+    """Van der Merwe's scaled weights ``(Wm, Wc)``, each (2n + 1,): mean and covariance."""
+    lam = alpha**2 * (n + kappa) - n
+    c = 0.5 / (n + lam)
+    wm = np.full(2 * n + 1, c)
+    wc = np.full(2 * n + 1, c)
+    wm[0] = lam / (n + lam)
+    wc[0] = lam / (n + lam) + (1.0 - alpha**2 + beta)
+    return wm, wc
 
-    def sigma_points(self, x: FloatArray, P: FloatArray) -> FloatArray:  # noqa: N803
-        scale = self.alpha**2 * (self.n + self.kappa)  # = λ + n
-        out = np.empty((2 * self.n + 1, self.n))
-        if _merwe_sigmas(x, P, scale, out):
-            return out
-        u = self.sqrt(scale * P)  # not positive definite: the guarded route
-        return np.concatenate([x[None, :], x + u, x - u])
 
+class UnscentedFilter:
+    """The unscented Kalman filter of one flight (n = 9 states, 2n + 1 = 19 sigma points).
 
-class _BatchedUKF(UnscentedKalmanFilter):
-    """``UnscentedKalmanFilter`` whose process step propagates all sigma points at once."""
+    Attributes, all float64:
 
-    def __init__(self, model: FlightModel, step_s: float, points: _SigmaPoints) -> None:
+    * ``x`` (9,): the state mean ``(p m, v m/s, ω rad/s)``, world frame; after ``predict``
+      the prior, after ``update`` the posterior.
+    * ``P`` (9, 9): its covariance, symmetric.
+    * ``Q`` (9, 9): the process noise ``predict`` adds.
+    * ``Wm``, ``Wc`` (19,): the Merwe mean and covariance weights (``alpha``, ``beta = 2``,
+      ``kappa = 0``).
+    * ``sigmas`` (19, 9): the sigma points of ``(x, P)`` (centre, then ``x + `` each row of
+      ``U``, then ``x − `` each, with ``Uᵀ U = (λ + n) P``), drawn by ``predict``, else
+      when first read; ``update`` takes its predicted measurements from their position
+      columns. ``LinAlgError`` when ``P`` is not finite.
+
+    ``x`` and ``P`` change only through ``set_state``, ``predict`` and ``update``, so
+    ``sigmas`` always describes them. ``model`` and ``step_s``: the flight model and the RK4
+    step of the process.
+    """
+
+    def __init__(self, model: FlightModel, step_s: float, alpha: float) -> None:
+        n = N_STATE
         self._params = model.params
         self._step = float(step_s)
-        self.cached_sigmas: FloatArray | None = None
+        self._scale = alpha**2 * n  # λ + n with kappa = 0
+        self.Wm, self.Wc = merwe_weights(n, alpha, 2.0, 0.0)
+        self.x = np.zeros(n)
+        self.P = np.eye(n)
+        self.Q = np.zeros((n, n))
+        self._sigmas: FloatArray | None = None
 
-        def fx(s: FloatArray, dt: float) -> FloatArray:
-            return propagate(s, dt, model, h=step_s)
+    @property
+    def sigmas(self) -> FloatArray:
+        if self._sigmas is None:
+            self._sigmas = self.sigma_points(self.x, self.P)
+        return self._sigmas
 
-        super().__init__(dim_x=9, dim_z=3, dt=1.0 / 60.0, hx=_position, fx=fx, points=points)
+    def sigma_points(self, x: FloatArray, p: FloatArray) -> FloatArray:
+        """(19, 9) Merwe points of ``(x (9,), p (9, 9))``; the guarded root if ``p`` is not
+        positive definite."""
+        out = np.empty((2 * N_STATE + 1, N_STATE))
+        if _merwe_sigmas(x, p, self._scale, out):
+            return out
+        u = guarded_sqrt(self._scale * p)
+        return np.concatenate([x[None, :], x + u, x - u])
 
-    def compute_process_sigmas(self, dt, fx=None, **fx_args):  # noqa: ANN001 - filterpy's
-        sigmas = self.cached_sigmas
-        if sigmas is None:
-            sigmas = self.points_fn.sigma_points(self.x, self.P)
-        self.cached_sigmas = None
+    def set_state(self, mean: FloatArray, cov: FloatArray) -> None:
+        """Start from ``(mean (9,), cov (9, 9))``."""
+        self.x = np.asarray(mean, dtype=np.float64).copy()
+        self.P = symmetrize(np.asarray(cov, dtype=np.float64))
+        self._sigmas = None
+
+    def predict(self, dt: float) -> None:
+        """``dt`` s ahead: every sigma point flown, their unscented mean and covariance plus
+        ``Q`` the prior, and the sigma points redrawn from it."""
         kd, km, g = self._params
-        self.sigmas_f = _propagate_many(sigmas, float(dt), self._step, kd, km, g)
+        flown = _propagate_many(self.sigmas, float(dt), self._step, kd, km, g)
+        self.x, self.P = _unscented_transform(flown, self.Wm, self.Wc, self.Q)
+        # drawn now (the update needs them): a prior gone non-finite raises LinAlgError here
+        self._sigmas = self.sigma_points(self.x, self.P)
 
-    def predict(self, dt=None, UT=None, fx=None, **fx_args):  # noqa: ANN001, N803 - filterpy's
-        """filterpy's predict with the unscented transform compiled (no mean/residual
-        functions are used: the state is plain ``(p, v, ω)``)."""
-        super().predict(dt=dt, UT=_compiled_ut if UT is None else UT, fx=fx, **fx_args)
-
-    def update(self, z, R=None, UT=None, hx=None, **hx_args):  # noqa: ANN001, N803 - filterpy's
-        """filterpy's update, its equations compiled for the measurement being the position
-        rows of the state (rather than one ``hx`` call per sigma point); P comes back
-        symmetric."""
-        r = self.R if R is None else R
-        self.sigmas_h = self.sigmas_f[:, 0:3]
-        self.x, self.P, self.S, self.K, self.y = _position_update(
-            self.sigmas_f, self.x, self.P, self.Wm, self.Wc, z, r
+    def update(self, z: FloatArray, r: FloatArray) -> None:
+        """The measured position ``z`` (3,) m with covariance ``r`` (3, 3) → the posterior."""
+        self.x, self.P, _s, _k, _y = _position_update(
+            self.sigmas, self.x, self.P, self.Wm, self.Wc, z, r
         )
-        self.z = z.copy()
-        self.x_post = self.x.copy()
-        self.P_post = self.P.copy()
-
-
-def _position(s: FloatArray) -> FloatArray:
-    return s[0:3]
-
-
-def _compiled_ut(sigmas, wm, wc, noise_cov=None, mean_fn=None, residual_fn=None):  # noqa: ANN001, ANN202
-    """``filterpy.kalman.unscented_transform``'s signature on the compiled kernel."""
-    if mean_fn is not None or residual_fn not in (None, np.subtract):  # pragma: no cover
-        return unscented_transform(sigmas, wm, wc, noise_cov, mean_fn, residual_fn)
-    q = np.zeros((sigmas.shape[1],) * 2) if noise_cov is None else noise_cov
-    return _unscented_transform(sigmas, wm, wc, q)
+        self._sigmas = None
 
 
 class UkfPredictor(GuardedUpdate):
@@ -143,8 +160,7 @@ class UkfPredictor(GuardedUpdate):
         self._gate_sq = float(gate_sigma) ** 2
         self._t_max = float(t_max_s)
         self._q_dt = math.nan
-        points = _SigmaPoints(9, alpha=alpha, beta=2.0, kappa=0.0, sqrt_method=guarded_sqrt)
-        self._ukf = _BatchedUKF(model, step_s, points)
+        self._ukf = UnscentedFilter(model, step_s, alpha)
         self.reset(prior)
 
     def reset(self, prior: Prior | None = None) -> None:
@@ -156,12 +172,7 @@ class UkfPredictor(GuardedUpdate):
         self._rejected_in_row = 0
 
     def _set_state(self, mean: FloatArray, cov: FloatArray) -> None:
-        u = self._ukf
-        u.x = np.asarray(mean, dtype=np.float64).copy()
-        u.P = symmetrize(np.asarray(cov, dtype=np.float64))
-        u.cached_sigmas = None
-        # sigmas_f must describe (x, P) before an update that follows no predict
-        u.sigmas_f = u.points_fn.sigma_points(u.x, u.P)
+        self._ukf.set_state(mean, cov)
 
     @property
     def state(self) -> tuple[FloatArray, FloatArray] | None:
@@ -181,7 +192,7 @@ class UkfPredictor(GuardedUpdate):
                 q[6:9, 6:9] = np.eye(3) * SPIN_PROCESS_STD**2
                 u.Q = q
                 self._q_dt = dt
-            u.predict(dt=dt)
+            u.predict(dt)
         self._last_t = t
         # the measurement is linear in the state, so its unscented innovation covariance is
         # exactly P_pp + R: gate on that before touching the filter
@@ -193,7 +204,7 @@ class UkfPredictor(GuardedUpdate):
             if self._rejected_in_row < MAX_CONSECUTIVE_REJECTIONS:
                 return NoPrediction(self._n, "measurement rejected: outside the gate")
             self._set_state(self._prior.mean, self._prior.cov)
-        u.update(z, R=r)
+        u.update(z, r)
         self._rejected_in_row = 0
         self._n += 1
         if not all_finite(u.x, u.P):
@@ -203,11 +214,10 @@ class UkfPredictor(GuardedUpdate):
 
     def _impact(self, t: float) -> ImpactPrediction | NoPrediction:
         u = self._ukf
-        sigmas = u.points_fn.sigma_points(u.x, u.P)
-        u.cached_sigmas = sigmas  # the next predict starts from the same (x, P)
         kd, km, g = self.model.params
+        # the posterior's sigma points: drawn once, for this and the next predict
         status, mean, cov = _unscented_impact(
-            sigmas, u.Wm, u.Wc, self.impact_height, self._step, self._t_max, kd, km, g
+            u.sigmas, u.Wm, u.Wc, self.impact_height, self._step, self._t_max, kd, km, g
         )
         # status 1: some sigma points never reach the plane; the kernel then reports the
         # centre as the mean and the spread of those that do as the covariance

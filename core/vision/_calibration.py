@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .._frames import invert_transform, make_transform
+from ..errors import JugglerError
 from ._camera import PinholeCamera, StereoRig
 from ._triangulate import Triangulator
 
@@ -24,7 +25,7 @@ _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-
 _CALIB_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 200, 1e-10)
 
 
-class CalibrationError(ValueError):
+class CalibrationError(JugglerError, ValueError):
     """Calibration input that cannot give a result (too few views, degenerate poses)."""
 
 

@@ -8,10 +8,12 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
+from core.errors import JugglerError
+
 ImageU8 = npt.NDArray[np.uint8]
 
 
-class CameraError(RuntimeError):
+class CameraError(JugglerError, RuntimeError):
     """A camera pair that cannot be opened or used; the message says which and why."""
 
 

@@ -38,7 +38,10 @@ KUKA_AXIS_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, 1.0, -1.0])
 
 
 class RsiProtocolError(ValueError):
-    """A datagram that is not a usable RSI message; the message says what is wrong."""
+    """A datagram that is not a usable RSI message; the message says what is wrong.
+
+    Outside the ``JugglerError`` root on purpose: the responder process imports this module
+    and must not import ``core`` (numba, pydantic: 1.2 s instead of 0.36 s from cold)."""
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,9 @@
-"""Transports between the PC-side responder and a robot controller: UDP and in-process."""
+"""Transports between the PC-side responder and a robot controller: UDP and in-process.
+
+A transport knows the two ends only by the interfaces below (``DatagramHandler`` for the
+responder, ``ControllerEnd`` for the controller's side of an in-process exchange); the
+simulated controller is one implementation, and it depends on this module, not the reverse.
+"""
 
 from __future__ import annotations
 
@@ -13,7 +18,6 @@ from ._codec import MAX_DATAGRAM_BYTES
 
 if TYPE_CHECKING:
     from ._codec import RobFrame, SenFrame
-    from ._sim_controller import SimKukaController
 
 Address = tuple[str, int]
 
@@ -27,6 +31,22 @@ class DatagramHandler(Protocol):
     def handle(self, datagram: bytes, t: float, source: object = None) -> bytes | None: ...
 
     def handle_frame(self, frame: RobFrame, t: float, source: object = None) -> SenFrame | None: ...
+
+
+class ControllerEnd(Protocol):
+    """The controller's side of ``InProcessTransport.exchange``: its datagram of a cycle
+    (bytes, or the decoded frame), the reply back, and its RSI session number (a new one
+    per RSI start: the responder tells sessions apart by their source)."""
+
+    session: int
+
+    def step(self, t: float) -> bytes | None: ...
+
+    def receive(self, reply: bytes | None, t: float) -> None: ...
+
+    def step_frame(self, t: float) -> RobFrame | None: ...
+
+    def receive_frame(self, sen: SenFrame | None, t: float) -> None: ...
 
 
 class UdpTransport:
@@ -238,7 +258,7 @@ class InProcessTransport:
     def detach(self) -> None:
         self._handler = None
 
-    def exchange(self, controller: SimKukaController, t: float) -> object | None:
+    def exchange(self, controller: ControllerEnd, t: float) -> object | None:
         """One cycle at time ``t`` s: the controller's datagram, the reply, back to it.
         Returns the reply (bytes when encoding, else its decoded ``SenFrame``) or None."""
         handler = self._handler
