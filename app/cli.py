@@ -1,57 +1,17 @@
 """The ``juggler`` command. Each subcommand lives in its own module under ``app.commands``
-with ``register(subparsers)``; its handler is imported lazily so ``juggler --help`` is quick.
-"""
+with ``register(subparsers)``; a command's heavy imports wait inside its handler, so
+``juggler --help`` stays quick."""
 
 from __future__ import annotations
 
 import argparse
-import importlib
-import json
 import logging
 import sys
 
-from .config import SettingsError, load_settings, parse_assignments
+from .commands import bench, calibrate, evaluate, export, predict, replay, serve, tune, twin
+from .config import SettingsError
 
-# module names under app.commands, in --help order
-COMMANDS = [
-    "serve",
-    "twin",
-    "bench",
-    "evaluate",
-    "tune",
-    "predict",
-    "replay",
-    "export",
-    "calibrate",
-]
-
-
-def add_settings_arguments(p: argparse.ArgumentParser) -> None:
-    """``--config FILE`` and ``--set NAME=VALUE`` for every command that uses the settings."""
-    p.add_argument("--config", metavar="FILE", help="settings file (TOML)")
-    p.add_argument(
-        "--set",
-        metavar="NAME=VALUE",
-        action="append",
-        default=[],
-        help="override one setting, e.g. --set robot.rsi.cycle_ms=4 (repeatable)",
-    )
-
-
-def settings_from_args(args: argparse.Namespace, extra: dict[str, object] | None = None):
-    overrides: dict[str, object] = dict(parse_assignments(getattr(args, "set", []) or []))
-    overrides.update({k: v for k, v in (extra or {}).items() if v is not None})
-    return load_settings(getattr(args, "config", None), overrides)
-
-
-def write_json(path: str, data: object) -> None:
-    """The ``--json PATH`` contract of every command: ``-`` is standard output."""
-    text = json.dumps(data, indent=2)
-    if path == "-":
-        print(text)
-    else:
-        with open(path, "w", encoding="utf-8") as fh:
-            fh.write(text + "\n")
+COMMANDS = [serve, twin, bench, evaluate, tune, predict, replay, export, calibrate]  # --help order
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,8 +20,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", required=True)
-    for name in COMMANDS:
-        importlib.import_module(f"app.commands.{name}").register(sub)
+    for command in COMMANDS:
+        command.register(sub)
     return parser
 
 

@@ -13,7 +13,6 @@ from fastapi.testclient import TestClient
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import app.api.calibration as calibration_api
 from app.api import StateOut, ThrowsFileError, parse_throws
 from app.auth import ApiToken
 from app.runtime import Runtime
@@ -357,21 +356,6 @@ def test_static_files_do_not_escape_the_web_folder(client):
     ]:
         r = client.get(path)
         assert r.status_code == 404 or "import" not in r.text, path
-
-
-def test_missing_experiment_gives_503_with_what_is_missing(client, monkeypatch):
-    def missing(module, attr):
-        raise calibration_api.Unavailable(f"{module} is not available in this build")
-
-    monkeypatch.setattr(calibration_api, "_load", missing)
-    client.post(
-        "/api/calibration/images",
-        data={"camera": "left"},
-        files={"file": ("a.png", _png(), "image/png")},
-        headers=AUTH,
-    )
-    r = client.post("/api/calibration/camera", json={}, headers=AUTH)
-    assert r.status_code == 503 and "app.calibration" in r.json()["detail"]
 
 
 def test_deadtime_experiment_runs_as_a_job_and_recovers_the_simulated_dead_time(client):

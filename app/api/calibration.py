@@ -1,9 +1,8 @@
 """Calibration from the dashboard: the dead-time experiment, calibration images, camera calibration.
 
 The dead-time experiment runs on the running rig's own robot through the runtime (simulated or
-real: the same step commands over the same link). The camera calibration (``app.calibration``)
-is imported only when asked for; while it is missing its endpoints answer 503 saying so. Long
-work runs on a job thread; the client polls.
+real: the same step commands over the same link); the camera and robot-to-camera calibrations
+are ``app.calibration``'s. Long work runs on a job thread; the client polls.
 
 Files: uploaded images are stored in ``settings.server.calibration_dir`` under names the server
 makes (camera + content hash), and looked up only by names matching ``IMAGE_NAME``, so no
@@ -14,7 +13,6 @@ and the lookups take only regular files, by ``lstat``.
 """
 
 import hashlib
-import importlib
 import logging
 import os
 import re
@@ -38,7 +36,13 @@ from fastapi import (
 )
 from fastapi import Path as PathParam
 
-from app.calibration import RobotSamples, calibrate_robot_samples, current_calibration
+from app.calibration import (
+    RobotSamples,
+    apply_calibration,
+    calibrate_from_images,
+    calibrate_robot_samples,
+    current_calibration,
+)
 from app.guard import BODY_LIMIT_KEY
 from app.state import TransitionRefused
 from core import Settings
@@ -61,26 +65,6 @@ log = logging.getLogger(__name__)
 MULTIPART_SLACK_BYTES = 64 * 1024  # the form's boundaries, headers and camera field
 IMAGE_NAME = re.compile(IMAGE_NAME_PATTERN)  # group 1: the camera
 _MAGIC = {b"\x89PNG\r\n\x1a\n": "png", b"\xff\xd8\xff": "jpg", b"BM": "bmp"}
-UNAVAILABLE: dict[int | str, dict[str, Any]] = {
-    503: {"model": ErrorOut, "description": "the experiment's module is not installed yet"}
-}
-
-
-class Unavailable(Exception):
-    """A calibration backend that does not exist (yet); ``str()`` says which."""
-
-
-def _load(module: str, attr: str) -> Callable[..., Any]:
-    try:
-        mod = importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        if exc.name is not None and module.startswith(exc.name):
-            raise Unavailable(f"{module} is not available in this build") from None
-        raise
-    fn = getattr(mod, attr, None)
-    if not callable(fn):
-        raise Unavailable(f"{module} has no {attr}()")
-    return fn
 
 
 class CalibrationJobs:
@@ -359,17 +343,10 @@ def make_router(
         dependencies=auth,
         responses=REFUSED
         | UNAUTHORIZED
-        | UNAVAILABLE
         | {404: {"model": ErrorOut, "description": "a named image is not stored"}},
     )
     def camera_start(body: CameraCalibrationIn) -> JobOut:
         """Calibrate the cameras from uploaded images (all of them unless named)."""
-        try:
-            calibrate = _load("app.calibration", "calibrate_from_images")
-        except Unavailable as exc:
-            raise HTTPException(
-                status.HTTP_503_SERVICE_UNAVAILABLE, f"camera calibration unavailable: {exc}"
-            ) from None
         base = folder()
         names = body.images or [i.name for i in list_images(base)]
         paths = [image_path(base, n) for n in names]
@@ -380,7 +357,9 @@ def make_router(
         for p in paths:
             by_camera.setdefault(p.name.split("-", 1)[0], []).append(p)
         board = (body.board_cols, body.board_rows, body.square_m)
-        return jobs.start("camera", lambda: dict(calibrate(settings, by_camera, board, base)))
+        return jobs.start(
+            "camera", lambda: dict(calibrate_from_images(settings, by_camera, board, base))
+        )
 
     def apply(kind: str, what: str) -> JobOut:
         job = jobs.get(kind)
@@ -388,20 +367,14 @@ def make_router(
             raise HTTPException(
                 status.HTTP_409_CONFLICT, f"no finished {what} to apply (job is {job.status})"
             )
-        try:
-            write = _load("app.calibration", "apply_calibration")
-        except Unavailable as exc:
-            raise HTTPException(
-                status.HTTP_503_SERVICE_UNAVAILABLE, f"applying a calibration unavailable: {exc}"
-            ) from None
-        written = write(settings_of(), job.result, folder())
+        written = apply_calibration(settings_of(), job.result, folder())
         return job.model_copy(update={"result": {**job.result, "applied_to": str(written)}})
 
     @router.post(
         "/camera/apply",
         response_model=JobOut,
         dependencies=auth,
-        responses=REFUSED | UNAUTHORIZED | UNAVAILABLE,
+        responses=REFUSED | UNAUTHORIZED,
     )
     def camera_apply() -> JobOut:
         """Write the last successful camera calibration to the calibration file."""
@@ -450,7 +423,7 @@ def make_router(
         "/robot/apply",
         response_model=JobOut,
         dependencies=auth,
-        responses=REFUSED | UNAUTHORIZED | UNAVAILABLE,
+        responses=REFUSED | UNAUTHORIZED,
     )
     def robot_apply() -> JobOut:
         """Write the last successful robot-to-camera calibration to the calibration file."""

@@ -8,12 +8,13 @@ settings), updates its part and writes the file back.
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from pathlib import Path
 from typing import Any
 
-from app.cli import write_json
+from app.arguments import write_json
+
+from . import calibrate_deadtime
 
 DEFAULT_FILE = Path("calibration.json")
 
@@ -44,7 +45,7 @@ def _square(text: str) -> float:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from app.cli import add_settings_arguments
+    from app.arguments import add_settings_arguments
 
     p = sub.add_parser("calibrate", help="calibrate the cameras (intrinsics, stereo, robot frame)")
     calib_subparsers = p.add_subparsers(dest="step", required=True)
@@ -111,14 +112,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_settings_arguments(q)
     q.set_defaults(handler=run_simulate)
 
-    for name in ["app.commands.calibrate_deadtime"]:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue
-        module.register(calib_subparsers)
+    calibrate_deadtime.register(calib_subparsers)
 
 
 def _emit(args: argparse.Namespace, result: dict[str, Any], line: str) -> int:
@@ -153,7 +147,7 @@ def _target(args: argparse.Namespace, settings) -> Path:
 @_guarded
 def run_intrinsics(args: argparse.Namespace) -> int:
     from app import calibration as cal
-    from app.cli import settings_from_args
+    from app.arguments import settings_from_args
 
     settings = settings_from_args(args)
     target = _target(args, settings)
@@ -173,7 +167,7 @@ def run_intrinsics(args: argparse.Namespace) -> int:
 @_guarded
 def run_stereo(args: argparse.Namespace) -> int:
     from app import calibration as cal
-    from app.cli import settings_from_args
+    from app.arguments import settings_from_args
 
     settings = settings_from_args(args)
     target = _target(args, settings)
@@ -193,7 +187,7 @@ def run_stereo(args: argparse.Namespace) -> int:
 @_guarded
 def run_robot(args: argparse.Namespace) -> int:
     from app import calibration as cal
-    from app.cli import settings_from_args
+    from app.arguments import settings_from_args
 
     settings = settings_from_args(args)
     target = _target(args, settings)
@@ -212,7 +206,7 @@ def run_robot(args: argparse.Namespace) -> int:
 @_guarded
 def run_simulate(args: argparse.Namespace) -> int:
     from app import calibration as cal
-    from app.cli import settings_from_args
+    from app.arguments import settings_from_args
 
     settings = settings_from_args(args)
     summary = cal.render_calibration_set(

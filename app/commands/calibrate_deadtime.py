@@ -10,11 +10,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.cli import write_json
+from app.arguments import write_json
 
 
 def register(calibrate_subparsers: argparse._SubParsersAction) -> None:
-    from app.cli import add_settings_arguments
+    from app.arguments import add_settings_arguments
 
     p = calibrate_subparsers.add_parser(
         "deadtime", help="measure the robot's dead time and T_0 with step commands"
@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from app.cli import settings_from_args
+    from app.arguments import settings_from_args
     from hardware.rsi import (
         RsiResponder,
         RsiResponderProcess,

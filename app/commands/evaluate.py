@@ -4,12 +4,11 @@ each on one process or a Dask cluster (``--workers N`` | ``--scheduler ADDRESS``
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from app.cli import add_settings_arguments
+    from app.arguments import add_settings_arguments
     from app.evaluation.cluster import add_cluster_arguments
 
     p = sub.add_parser("evaluate", help="batch evaluations: predictors, juggling, catch")
@@ -126,14 +125,6 @@ def _run_catch(args: argparse.Namespace) -> int:
 
 
 def _run_juggling(args: argparse.Namespace) -> int:
-    try:
-        mod = importlib.import_module("app.evaluation.juggling")
-    except ModuleNotFoundError as exc:
-        if exc.name != "app.evaluation.juggling":
-            raise
-        print(
-            "juggler evaluate juggling: not built yet (app.evaluation.juggling is missing)",
-            file=sys.stderr,
-        )
-        return 2
-    return int(mod.run(args))
+    from app.evaluation.juggling import run
+
+    return int(run(args))

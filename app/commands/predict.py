@@ -7,11 +7,11 @@ import json
 import math
 import sys
 
-from app.cli import write_json
+from app.arguments import write_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from app.cli import add_settings_arguments
+    from app.arguments import add_settings_arguments
 
     p = sub.add_parser("predict", help="run a predictor over a recorded trajectory CSV")
     p.add_argument(
@@ -42,7 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.cli import settings_from_args
+    from app.arguments import settings_from_args
     from app.evaluation.predictors import (
         MAX_PLANE_M,
         TrajectoryFileError,

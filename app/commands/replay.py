@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from app.cli import write_json
+from app.arguments import write_json
 from core.events import EventKind
 
 TOPICS = ("/measurement", "/prediction", "/throw", "/params")
@@ -31,7 +31,7 @@ _PARAM_FIELDS = {
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from app.cli import add_settings_arguments
+    from app.arguments import add_settings_arguments
 
     p = sub.add_parser("replay", help="re-run a predictor on a recording and compare with live")
     p.add_argument(
@@ -226,7 +226,7 @@ def _summary(result: dict, prefix: str = "") -> str:
 def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from app.cli import settings_from_args
+    from app.arguments import settings_from_args
     from app.config import parse_assignments
     from app.recordings import RecordingFileError, load_recording
 

@@ -19,7 +19,7 @@ TOKEN_FLAG_WARNING = (
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from app.cli import add_settings_arguments
+    from app.arguments import add_settings_arguments
 
     p = sub.add_parser("serve", help="start the dashboard, API and 3D view")
     p.add_argument("--host", help="bind address (default 127.0.0.1)")
@@ -58,8 +58,8 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
     from pydantic import SecretStr
 
+    from app.arguments import settings_from_args
     from app.auth import AuthError, check_bind, read_token_file, resolve_token
-    from app.cli import settings_from_args
     from app.devices import DeviceError
     from app.runtime import Runtime
     from app.runtime_process import RuntimeProcess

@@ -9,7 +9,7 @@ from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from app.cli import add_settings_arguments
+    from app.arguments import add_settings_arguments
     from app.evaluation.cluster import add_cluster_arguments
 
     p = sub.add_parser(
@@ -61,7 +61,7 @@ def _at_least(low: int):
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.cli import settings_from_args
+    from app.arguments import settings_from_args
     from app.evaluation.cluster import ClusterError, Sweep, cluster_error
     from app.evaluation.tuning import STUDY_NAME, default_storage, tune
     from hardware.sim import FaultSpecError, parse_faults

@@ -12,7 +12,7 @@ from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from app.cli import add_settings_arguments
+    from app.arguments import add_settings_arguments
 
     p = sub.add_parser(
         "twin",
@@ -61,7 +61,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.cli import settings_from_args
+    from app.arguments import settings_from_args
     from app.twin import Twin, free_udp_port
 
     for name, value, lo, hi in (

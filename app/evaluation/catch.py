@@ -373,7 +373,7 @@ def plot_figure(
 
 def run(args: argparse.Namespace) -> int:
     """The ``juggler evaluate catch`` handler."""
-    from app.cli import settings_from_args, write_json
+    from app.arguments import settings_from_args, write_json
 
     settings = settings_from_args(args)
     if args.impact_height is not None and not math.isfinite(args.impact_height):

@@ -458,7 +458,7 @@ def evaluate_endurance(
 
 def run(args: argparse.Namespace) -> int:
     """The ``juggler evaluate juggling`` handler; writes ``OUT/report.json``."""
-    from app.cli import settings_from_args
+    from app.arguments import settings_from_args
 
     settings = settings_from_args(args, {"predictor.kind": args.predictor})
     try:

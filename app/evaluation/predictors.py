@@ -828,7 +828,7 @@ def _arr(values: list) -> FloatArray:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``juggler evaluate predictors`` (``args`` from its parser)."""
-    from app.cli import settings_from_args
+    from app.arguments import settings_from_args
 
     from .cluster import ClusterError, cluster_error
 

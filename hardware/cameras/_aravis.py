@@ -18,7 +18,7 @@ import numpy as np
 from core.settings import CameraRigSettings
 
 from ._frame import CameraError
-from ._genicam import Grab
+from ._genicam_api import Grab
 
 log = logging.getLogger(__name__)
 

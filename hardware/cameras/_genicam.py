@@ -19,7 +19,6 @@ vanished GigE camera takes seconds of protocol timeouts.
 
 from __future__ import annotations
 
-import importlib
 import logging
 import math
 import queue
@@ -27,15 +26,14 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 
 from core.settings import CameraRigSettings
 
-from ._frame import CameraError, CameraImage, CameraPairStats, ImageU8, StereoFrame
+from ._frame import CameraError, CameraImage, CameraPairStats, StereoFrame
+from ._genicam_api import GenICamBackend, GenICamCamera, Grab
 from ._pairing import FramePairer
 
 log = logging.getLogger(__name__)
@@ -46,52 +44,6 @@ _GRAB_TIMEOUT_S = 0.25  # one wait for a buffer: bounds how long stop() waits fo
 _SILENCE_S = 1.0  # this long without a frame and the camera is asked whether it is still there
 _CLOCK_WINDOW_S = 4.0  # the running minimum's window: a 50 ppm drift lags 0.2 ms behind
 _JOIN_S = 30.0  # a vanished GigE camera takes ~10 s of timeouts to release
-
-
-@dataclass(frozen=True)
-class Grab:
-    """One buffer of a camera: its frame id, device timestamp (s), how long ago it reached the
-    host (s, 0 when the library does not say), and the (H, W) Mono8 image — or no image and
-    ``status`` saying why it is unusable (incomplete, another pixel format)."""
-
-    frame_id: int
-    t_device_s: float
-    age_s: float
-    image: ImageU8 | None
-    status: str | None = None
-
-
-class GenICamCamera(Protocol):
-    """One opened and configured camera. Its camera thread calls everything but ``trigger``,
-    which the trigger thread calls; every method raises ``CameraError`` only."""
-
-    def start(self) -> None: ...
-
-    def grab(self, timeout_s: float) -> Grab | None:
-        """The next buffer, or None when none came within ``timeout_s`` (blocking, no polling)."""
-        ...
-
-    def trigger(self) -> None: ...
-
-    def alive(self) -> bool:
-        """Whether the camera still answers (one register read)."""
-        ...
-
-    def close(self) -> None: ...
-
-
-class GenICamBackend(Protocol):
-    name: str
-
-    def discover(self) -> list[str]:
-        """Serial numbers of the cameras reachable now."""
-        ...
-
-    def open(self, serial: str, rig: CameraRigSettings) -> GenICamCamera:
-        """The camera ``serial`` of the last ``discover``, configured, not acquiring."""
-        ...
-
-    def close(self) -> None: ...
 
 
 class DeviceClock:
@@ -472,7 +424,7 @@ class GenICamCameraPair:
 
 def _harvesters_module():
     try:
-        return importlib.import_module("harvesters.core")
+        import harvesters.core
     except ModuleNotFoundError as exc:
         if exc.name is not None and exc.name.split(".")[0] in ("harvesters", "genicam"):
             raise CameraError(
@@ -481,6 +433,7 @@ def _harvesters_module():
                 "camera vendor), or use genicam_backend = 'aravis'"
             ) from None
         raise
+    return harvesters.core
 
 
 class HarvestersBackend:
