@@ -33,6 +33,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from core import Settings, Throw
+from core.errors import JugglerError
 
 from .calibration import settings_with_calibration
 from .devices import DeviceError
@@ -138,6 +139,8 @@ def _child(settings_json: str, conn: Connection, shm_name: str) -> None:
             value = attr(*args, **kwargs) if callable(attr) else attr
             reply = (call_id, True, value)
         except Exception as exc:  # the caller gets the exception, the runtime goes on
+            if not isinstance(exc, JugglerError | ValueError):  # a refusal, bad input: expected
+                log.exception("runtime command %s failed", name)
             reply = (call_id, False, exc)
         with send_lock:
             try:

@@ -75,6 +75,8 @@ class _Serve:
         )  # fmt: skip
 
     def wait_up(self, client, timeout_s: float = 120.0) -> None:
+        import httpx
+
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
@@ -83,7 +85,7 @@ class _Serve:
                 state = client.get(f"{self.base}/api/state", timeout=2.0).json()
                 if not state["arm_blockers"]:
                     return
-            except Exception:  # not up yet
+            except (httpx.HTTPError, ValueError, KeyError):  # not up (or not answering) yet
                 pass
             time.sleep(0.2)
         raise RuntimeError("juggler serve did not become ready")
@@ -163,6 +165,7 @@ async def _ws_reader(
     url: str, subprotocols: list[str] | None, stop: threading.Event, out: dict
 ) -> None:
     import websockets
+    from websockets.exceptions import WebSocketException
 
     try:
         async with websockets.connect(url, subprotocols=subprotocols, max_size=None) as ws:
@@ -172,7 +175,8 @@ async def _ws_reader(
                     out["ws_messages"] += 1
                 except TimeoutError:
                     continue
-    except Exception as exc:  # a refused or dropped client is part of the result
+    except (OSError, WebSocketException) as exc:  # refused, dropped:
+        # part of the result
         out.setdefault("ws_errors", []).append(f"{url.split('?')[0]}: {type(exc).__name__}")
 
 
@@ -180,6 +184,7 @@ def _browser(base: str, stop: threading.Event, out: dict) -> None:
     """The operator's dashboard with its 3D view, drawn by headless Chromium (software GL)."""
     exe = shutil.which("chromium")
     try:
+        from playwright.sync_api import Error as PlaywrightError
         from playwright.sync_api import sync_playwright
     except ModuleNotFoundError:
         out["browser"] = "playwright not installed"
@@ -198,7 +203,7 @@ def _browser(base: str, stop: threading.Event, out: dict) -> None:
         try:
             page.fill("#login-token", TOKEN, timeout=5000)
             page.click("#login-submit", timeout=5000)
-        except Exception:  # an older page without the login dialog: watch it anyway
+        except PlaywrightError:  # an older page without the login dialog: watch it anyway
             pass
         out["browser"] = "chromium"
         while not stop.wait(0.5):

@@ -52,6 +52,9 @@ def raise_priority(priority: int | None) -> str:
         return "default"
 
 
+_ZERO6 = (0.0,) * 6  # a ring row's values that the frame lacks (its flag says so)
+
+
 def _ip_number(host: str) -> float:
     a, b, c, d = (int(x) for x in host.split("."))
     return float((a << 24) | (b << 16) | (c << 8) | d)
@@ -61,62 +64,61 @@ def _export(r: RsiResponder, k: np.ndarray, block: sh.SharedBlock) -> None:
     """Copy what the parent reads into the shared counters (after every wake)."""
     import numpy as np
 
-    from . import _shared as sh
-
     meter, gate = r.meter, r.gate
-    k[sh.K["cycles"]] = r._cycles
-    k[sh.K["malformed"]] = r._malformed
-    k[sh.K["late"]] = r._late
-    k[sh.K["gaps"]] = meter.gaps_total
-    k[sh.K["sessions"]] = r._sessions
-    k[sh.K["clamped"]] = r._clamped
-    k[sh.K["internal"]] = r._internal
-    k[sh.K["foreign"]] = r._foreign
-    k[sh.K["skipped"]] = r._skipped
-    k[sh.K["latency_n"]] = r._latency_n
-    k[sh.K["command_t"]] = np.nan if r._command_t is None else r._command_t
-    k[sh.K["command_ipoc"]] = np.nan if r._command_ipoc is None else r._command_ipoc
-    k[sh.K["period_s"]] = np.nan if meter.period_s is None else meter.period_s
-    k[sh.K["ipoc_step"]] = np.nan if meter.ipoc_step is None else meter.ipoc_step
-    k[sh.K["missing"]] = sum(
-        1 << i for i, n in enumerate(("RIst", "AIPos", "Delay")) if n in r._missing
-    )
+    k["cycles"] = r._cycles
+    k["malformed"] = r._malformed
+    k["late"] = r._late
+    k["gaps"] = meter.gaps_total
+    k["sessions"] = r._sessions
+    k["clamped"] = r._clamped
+    k["internal"] = r._internal
+    k["foreign"] = r._foreign
+    k["skipped"] = r._skipped
+    k["latency_n"] = r._latency_n
+    k["command_t"] = np.nan if r._command_t is None else r._command_t
+    k["command_ipoc"] = np.nan if r._command_ipoc is None else r._command_ipoc
+    k["period_s"] = np.nan if meter.period_s is None else meter.period_s
+    k["ipoc_step"] = np.nan if meter.ipoc_step is None else meter.ipoc_step
+    k["missing"] = sum(1 << i for i, n in enumerate(("RIst", "AIPos", "Delay")) if n in r._missing)
     source = gate.source
     if isinstance(source, tuple):
-        k[sh.K["peer_ip"]] = _ip_number(source[0])
-        k[sh.K["peer_port"]] = source[1]
+        k["peer_ip"] = _ip_number(source[0])
+        k["peer_port"] = source[1]
     if r._last_error is not None:
         block.write_text("error", r._last_error)
         r._last_error = None
-        k[sh.K["error_n"]] += 1
+        k["error_n"] += 1
 
 
 def _record(cycle, k: np.ndarray, frames: np.ndarray) -> None:
     from . import _shared as sh
 
     frame = cycle.frame
-    n = int(k[sh.K["frame_n"]])
-    row = frames[n % sh.FRAME_RING]
-    row[sh.R_T] = cycle.t
-    row[sh.R_IPOC] = frame.ipoc
-    row[sh.R_DELAY] = -1 if frame.delay is None else frame.delay
-    row[sh.R_HAS_ACTUAL] = frame.actual is not None
-    if frame.actual is not None:
-        row[sh.R_ACTUAL : sh.R_HAS_JOINTS] = frame.actual
-        k[sh.K_ACTUAL : sh.K_ACTUAL + 6] = frame.actual
-    row[sh.R_HAS_JOINTS] = frame.joints is not None
-    if frame.joints is not None:
-        row[sh.R_JOINTS : sh.R_KORR] = frame.joints
-        k[sh.K_JOINTS : sh.K_JOINTS + 6] = frame.joints
-    row[sh.R_KORR : sh.R_US] = cycle.correction
-    row[sh.R_US] = cycle.reply_us
-    row[sh.R_LATE] = cycle.late
-    k[sh.K["has_actual"]] = frame.actual is not None
-    k[sh.K["has_joints"]] = frame.joints is not None
-    k[sh.K["delay"]] = row[sh.R_DELAY]
-    k[sh.K["last_ipoc"]] = frame.ipoc
-    k[sh.K["last_rx_t"]] = cycle.t
-    k[sh.K["frame_n"]] = n + 1  # last: the row is complete before readers see it
+    n = int(k["frame_n"])
+    actual, joints = frame.actual, frame.joints
+    delay = -1 if frame.delay is None else frame.delay
+    frames[n % sh.FRAME_RING] = (  # one record, all its fields
+        cycle.t,
+        frame.ipoc,
+        delay,
+        actual is not None,
+        _ZERO6 if actual is None else actual,
+        joints is not None,
+        _ZERO6 if joints is None else joints,
+        cycle.correction,
+        cycle.reply_us,
+        cycle.late,
+    )
+    if actual is not None:
+        k["actual"] = actual
+    if joints is not None:
+        k["joints"] = joints
+    k["has_actual"] = actual is not None
+    k["has_joints"] = joints is not None
+    k["delay"] = delay
+    k["last_ipoc"] = frame.ipoc
+    k["last_rx_t"] = cycle.t
+    k["frame_n"] = n + 1  # last: the row is complete before readers see it
 
 
 def main(argv: list[str]) -> int:
@@ -151,20 +153,20 @@ def main(argv: list[str]) -> int:
     gc.freeze()  # long-lived objects out of the collector's way
     link.send(f"ok {scheduling}".encode())
     seq = estop_seq = -1.0
-    end_seq = control[sh.C_END_SEQ]
+    end_seq = float(control["end_seq"])
     parent = int(parent_pid)
 
     def take_control() -> None:
         """The parent's latest set-point, e-stop and arming state (read when datagrams came,
         right before they are judged)."""
         nonlocal seq, estop_seq, end_seq
-        s1 = control[sh.C_SEQ]
+        s1 = float(control["seq"])  # a value: the field itself is a view
         if s1 != seq and s1 % 2 == 0:
-            values = control[sh.C_TARGET : sh.C_HAS].tolist()
-            has = control[sh.C_HAS] != 0.0
-            joints = control[sh.C_JOINTS : sh.C_HAS_JOINTS].copy()
-            has_joints = control[sh.C_HAS_JOINTS] != 0.0
-            if control[sh.C_SEQ] == s1:  # not written meanwhile
+            values = control["target"].tolist()
+            has = control["has_target"] != 0.0
+            joints = control["joints"].copy()
+            has_joints = control["has_joints"] != 0.0
+            if control["seq"] == s1:  # not written meanwhile
                 seq = s1
                 target = None
                 if has and (has_joints or not config.joint):
@@ -172,20 +174,20 @@ def main(argv: list[str]) -> int:
                         tuple(values[:3]), values[3], values[4], joints if has_joints else None
                     )
                 responder._target = target  # the parent solved the joints if needed
-        if control[sh.C_ESTOP_SEQ] != estop_seq:
-            estop_seq = control[sh.C_ESTOP_SEQ]
-            if control[sh.C_ESTOP]:
+        if control["estop_seq"] != estop_seq:
+            estop_seq = float(control["estop_seq"])
+            if control["estop"]:
                 responder.estop(block.read_text("estr"))
             else:
                 responder.clear_estop()
-        responder.set_armed(control[sh.C_ARMED] != 0.0)
-        if control[sh.C_END_SEQ] != end_seq:  # the parent checked it was disarmed
-            end_seq = control[sh.C_END_SEQ]
+        responder.set_armed(bool(control["armed"] != 0.0))
+        if control["end_seq"] != end_seq:  # the parent checked it was disarmed
+            end_seq = float(control["end_seq"])
             responder.end_session()
 
     try:
         # a parent killed outright (kill -9) never sets STOP: leave with it, freeing the port
-        while control[sh.C_STOP] == 0.0 and os.getppid() == parent:
+        while control["stop"] == 0.0 and os.getppid() == parent:
             responder.serve_pending(0.02, take_control)
             while answered:
                 _record(answered.popleft(), k, frames)

@@ -58,28 +58,28 @@ class FrameRing:
 
     def __init__(self, counters: np.ndarray, frames: np.ndarray, tag: str) -> None:
         self._counters, self._frames, self._tag = counters, frames, tag
-        self._next = int(counters[sh.K["frame_n"]])
+        self._next = int(counters["frame_n"])
 
     def __len__(self) -> int:
-        return int(self._counters[sh.K["frame_n"]]) - self._next
+        return int(self._counters["frame_n"]) - self._next
 
     def popleft(self) -> RsiCycle:
-        newest = int(self._counters[sh.K["frame_n"]])
+        newest = int(self._counters["frame_n"])
         if self._next >= newest:
             raise IndexError("no new frame")
         self._next = max(self._next, newest - sh.FRAME_RING + 1)  # overrun: skip the lost ones
-        row = self._frames[self._next % sh.FRAME_RING].copy()
+        row = self._frames[self._next % sh.FRAME_RING].copy()  # one sh.FRAME record
         self._next += 1
-        actual = row[sh.R_ACTUAL : sh.R_HAS_JOINTS] if row[sh.R_HAS_ACTUAL] else None
-        joints = row[sh.R_JOINTS : sh.R_KORR] if row[sh.R_HAS_JOINTS] else None
-        delay = None if row[sh.R_DELAY] < 0 else int(row[sh.R_DELAY])
-        frame = RobFrame(int(row[sh.R_IPOC]), "", actual, None, joints, None, delay)
+        actual = row["actual"] if row["has_actual"] else None
+        joints = row["joints"] if row["has_joints"] else None
+        delay = None if row["delay"] < 0 else int(row["delay"])
+        frame = RobFrame(int(row["ipoc"]), "", actual, None, joints, None, delay)
         return RsiCycle(
-            float(row[sh.R_T]),
+            float(row["t"]),
             frame,
-            row[sh.R_KORR : sh.R_US],
-            float(row[sh.R_US]),
-            bool(row[sh.R_LATE]),
+            row["correction"],
+            float(row["reply_us"]),
+            bool(row["late"]),
             self._tag,
         )
 
@@ -114,7 +114,7 @@ class RsiResponderProcess:
         self._latency = self._shared.latency
         self._frames = self._shared.frames
         for name in ("command_t", "command_ipoc", "period_s", "ipoc_step"):
-            self._counters[sh.K[name]] = np.nan
+            self._counters[name] = np.nan
         self._proc: subprocess.Popen | None = None
         self._link: socket.socket | None = None  # to the child: the socket, then "ok"
         self._serving = False
@@ -180,7 +180,7 @@ class RsiResponderProcess:
             self.prepare()
             self._address = transport.address
             config = replace(self.config, listen_port=self._address[1])
-            self._control[sh.C_STOP] = 0.0
+            self._control["stop"] = 0.0
             assert self._link is not None
             socket.send_fds(self._link, [config.to_json().encode()], [transport.fileno()])
         except OSError:  # the child is gone: start a fresh one below
@@ -201,7 +201,7 @@ class RsiResponderProcess:
 
     def stop(self) -> None:
         """Stop the process (it closes its socket); idempotent."""
-        self._control[sh.C_STOP] = 1.0
+        self._control["stop"] = 1.0
         self._serving = False
         if self._proc is not None:
             self._reaper()  # closes the link (an idle child leaves on it) and waits
@@ -232,37 +232,37 @@ class RsiResponderProcess:
         if setpoint is not None and setpoint.joints is not None:
             self._last_joints = setpoint.joints
         c = self._control
-        c[sh.C_SEQ] += 1.0  # odd: being written
+        c["seq"] += 1.0  # odd: being written
         if setpoint is None:
-            c[sh.C_HAS] = 0.0
+            c["has_target"] = 0.0
         else:
-            c[sh.C_TARGET : sh.C_HAS] = (*setpoint.position, setpoint.b, setpoint.c)
-            c[sh.C_HAS] = 1.0
+            c["target"] = (*setpoint.position, setpoint.b, setpoint.c)
+            c["has_target"] = 1.0
             if setpoint.joints is not None:
-                c[sh.C_JOINTS : sh.C_HAS_JOINTS] = setpoint.joints
-            c[sh.C_HAS_JOINTS] = setpoint.joints is not None
-        c[sh.C_SEQ] += 1.0
+                c["joints"] = setpoint.joints
+            c["has_joints"] = setpoint.joints is not None
+        c["seq"] += 1.0
 
     def estop(self, reason: str) -> None:
         self._estop = reason or "e-stop"
         self._shared.write_text("estr", self._estop)
-        self._control[sh.C_ESTOP] = 1.0
-        self._control[sh.C_ESTOP_SEQ] += 1.0
+        self._control["estop"] = 1.0
+        self._control["estop_seq"] += 1.0
 
     def clear_estop(self) -> None:
         self._estop = None
-        self._control[sh.C_ESTOP] = 0.0
-        self._control[sh.C_ESTOP_SEQ] += 1.0
+        self._control["estop"] = 0.0
+        self._control["estop_seq"] += 1.0
 
     def set_armed(self, armed: bool) -> None:
         """See ``RsiResponder.set_armed``."""
-        self._control[sh.C_ARMED] = 1.0 if armed else 0.0
+        self._control["armed"] = 1.0 if armed else 0.0
 
     def end_session(self) -> bool:
         """See ``RsiResponder.end_session``."""
-        if self._control[sh.C_ARMED]:
+        if self._control["armed"]:
             return False
-        self._control[sh.C_END_SEQ] += 1.0
+        self._control["end_seq"] += 1.0
         return True
 
     def subscribe(self, maxlen: int = 0) -> FrameRing:
@@ -275,55 +275,55 @@ class RsiResponderProcess:
     @property
     def foreign_count(self) -> int:
         """See ``RsiResponder.foreign_count`` (one read of shared memory)."""
-        return int(self._counters[sh.K["foreign"]])
+        return int(self._counters["foreign"])
 
     @property
     def stats(self) -> RsiStats:
-        k = self._counters
-        n = min(int(k[sh.K["latency_n"]]), sh.LATENCY_RING)
+        k = self._counters.copy()  # one record: the fields below from the same moment
+        n = min(int(k["latency_n"]), sh.LATENCY_RING)
         p50, p99, p999, lmax = _percentiles(self._latency[:n])
-        has_frame = k[sh.K["frame_n"]] > 0
+        has_frame = k["frame_n"] > 0
         error = self._shared.read_text("error") or None
         if self._last_error is not None:
             error = self._last_error
-        period = _number(k[sh.K["period_s"]], float)
-        step = _number(k[sh.K["ipoc_step"]])
-        ip = int(k[sh.K["peer_ip"]])
+        period = _number(k["period_s"], float)
+        step = _number(k["ipoc_step"])
+        ip = int(k["peer_ip"])
         peer = None
         if ip:
             host = ".".join(str((ip >> s) & 255) for s in (24, 16, 8, 0))
-            peer = (host, int(k[sh.K["peer_port"]]))
-        bits = int(k[sh.K["missing"]])
+            peer = (host, int(k["peer_port"]))
+        bits = int(k["missing"])
         return RsiStats(
-            cycles=int(k[sh.K["cycles"]]),
-            malformed=int(k[sh.K["malformed"]]),
-            late_replies=int(k[sh.K["late"]]),
-            ipoc_gaps=int(k[sh.K["gaps"]]),
-            sessions=int(k[sh.K["sessions"]]),
-            foreign=int(k[sh.K["foreign"]]),
-            clamped=int(k[sh.K["clamped"]]),
-            internal_errors=int(k[sh.K["internal"]]),
+            cycles=int(k["cycles"]),
+            malformed=int(k["malformed"]),
+            late_replies=int(k["late"]),
+            ipoc_gaps=int(k["gaps"]),
+            sessions=int(k["sessions"]),
+            foreign=int(k["foreign"]),
+            clamped=int(k["clamped"]),
+            internal_errors=int(k["internal"]),
             reply_us_p50=p50,
             reply_us_p99=p99,
             reply_us_p999=p999,
             reply_us_max=lmax,
-            delay=int(k[sh.K["delay"]]) if has_frame and k[sh.K["delay"]] >= 0 else None,
-            last_ipoc=int(k[sh.K["last_ipoc"]]) if has_frame else None,
-            last_actual=k[sh.K_ACTUAL : sh.K_ACTUAL + 6].copy() if k[sh.K["has_actual"]] else None,
-            last_rx_t=float(k[sh.K["last_rx_t"]]) if has_frame else None,
+            delay=int(k["delay"]) if has_frame and k["delay"] >= 0 else None,
+            last_ipoc=int(k["last_ipoc"]) if has_frame else None,
+            last_actual=k["actual"].copy() if k["has_actual"] else None,
+            last_rx_t=float(k["last_rx_t"]) if has_frame else None,
             last_error=error,
             estop=self._estop,
-            command_t=_number(k[sh.K["command_t"]], float),
-            command_ipoc=_number(k[sh.K["command_ipoc"]]),
+            command_t=_number(k["command_t"], float),
+            command_ipoc=_number(k["command_ipoc"]),
             peer=peer,
             cycle_ms_measured=None if period is None else period * 1e3,
             ipoc_step=step,
             cycle_mismatch=cycle_mismatch(period, step, self.config.cycle_ms),
             missing=tuple(name for i, name in enumerate(EXPECTED) if bits >> i & 1),
             listening=self._address if self._serving else None,
-            skipped=int(k[sh.K["skipped"]]),
-            armed=bool(self._control[sh.C_ARMED]),
-            last_joints=k[sh.K_JOINTS : sh.K_JOINTS + 6].copy() if k[sh.K["has_joints"]] else None,
+            skipped=int(k["skipped"]),
+            armed=bool(self._control["armed"]),
+            last_joints=k["joints"].copy() if k["has_joints"] else None,
         )
 
     @property

@@ -1,4 +1,5 @@
-"""The memory the responder process shares with its parent: one anonymous mapping, plain arrays.
+"""The memory the responder process shares with its parent: one anonymous mapping of named
+records (numpy structured dtypes).
 
 No locks and no pipes on the hot path. The parent writes the control block (the set-point
 under a sequence counter, the e-stop latch, the arming state, the stop request); the child
@@ -17,34 +18,89 @@ import numpy as np
 LATENCY_RING = 1 << 17  # ~9 min at 4 ms (the thread responder's ring has the same size)
 FRAME_RING = 1 << 14  # ~65 s at 4 ms
 
-# control block (parent → child)
-C_SEQ, C_TARGET, C_HAS = 0, 1, 6  # target: x, y, z, b, c
-C_JOINTS, C_HAS_JOINTS = 7, 13
-C_ESTOP_SEQ, C_ESTOP, C_STOP, C_ARMED, C_END_SEQ = 14, 15, 16, 17, 18
-CONTROL = 24
+# Each block is one record of named fields (a numpy structured dtype); a flag field says
+# whether the values next to it are set. Floats are float64 and every field is aligned, so
+# one field is written in one store, as the plain arrays were.
 
-# counters (child → parent)
-COUNTERS = (
-    "cycles", "malformed", "late", "gaps", "sessions", "clamped", "internal", "latency_n",
-    "foreign", "skipped", "delay", "last_ipoc", "last_rx_t", "command_t", "command_ipoc",
-    "frame_n", "period_s", "ipoc_step", "missing", "peer_ip", "peer_port", "error_n",
-    "has_actual", "has_joints",
-)  # fmt: skip
-K = {name: i for i, name in enumerate(COUNTERS)}
-K_ACTUAL = len(COUNTERS)
-K_JOINTS = K_ACTUAL + 6
-N_COUNTERS = K_JOINTS + 6
+CONTROL = np.dtype(
+    [
+        ("seq", "f8"),  # odd while the parent writes the set-point
+        ("target", "f8", 5),  # x, y, z (m), b, c (rad)
+        ("has_target", "f8"),
+        ("joints", "f8", 6),  # rad, DH
+        ("has_joints", "f8"),
+        ("estop_seq", "f8"),
+        ("estop", "f8"),
+        ("stop", "f8"),
+        ("armed", "f8"),
+        ("end_seq", "f8"),
+    ],
+    align=True,
+)
+"""The control block, parent → child."""
 
-# answered-cycle ring rows: t, ipoc, delay (−1 = none), has_actual, actual (6), has_joints,
-# joints (6), correction sent (6), reply_us, late
-R_T, R_IPOC, R_DELAY, R_HAS_ACTUAL, R_ACTUAL = 0, 1, 2, 3, 4
-R_HAS_JOINTS, R_JOINTS, R_KORR, R_US, R_LATE = 10, 11, 17, 23, 24
-FRAME_WIDTH = 25
+COUNTERS = np.dtype(
+    [
+        (name, "f8")
+        for name in (
+            "cycles",
+            "malformed",
+            "late",
+            "gaps",
+            "sessions",
+            "clamped",
+            "internal",
+            "latency_n",
+            "foreign",
+            "skipped",
+            "delay",
+            "last_ipoc",
+            "last_rx_t",
+            "command_t",
+            "command_ipoc",
+            "frame_n",
+            "period_s",
+            "ipoc_step",
+            "missing",
+            "peer_ip",
+            "peer_port",
+            "error_n",
+            "has_actual",
+            "has_joints",
+        )
+    ]  # fmt: skip
+    + [("actual", "f8", 6), ("joints", "f8", 6)],  # the last RIst, AIPos
+    align=True,
+)
+"""The counters and the last frame's values, child → parent (NaN: not known yet)."""
+
+FRAME = np.dtype(
+    [
+        ("t", "f8"),  # arrival, s
+        ("ipoc", "i8"),
+        ("delay", "i8"),  # −1: no <Delay>
+        ("has_actual", "?"),
+        ("actual", "f8", 6),  # RIst, m / rad
+        ("has_joints", "?"),
+        ("joints", "f8", 6),  # AIPos, rad DH
+        ("correction", "f8", 6),  # sent
+        ("reply_us", "f8"),
+        ("late", "?"),
+    ],
+    align=True,
+)
+"""One answered cycle of the ring, child → parent."""
 
 ESTR_BYTES = 200
 ERROR_BYTES = 256
-_FLOATS = CONTROL + N_COUNTERS + LATENCY_RING + FRAME_RING * FRAME_WIDTH
-SIZE = _FLOATS * 8 + ESTR_BYTES + ERROR_BYTES
+SIZE = (
+    CONTROL.itemsize
+    + COUNTERS.itemsize
+    + LATENCY_RING * 8
+    + FRAME_RING * FRAME.itemsize
+    + ESTR_BYTES
+    + ERROR_BYTES
+)
 
 
 def create_fd() -> int:
@@ -60,23 +116,25 @@ def create_fd() -> int:
 
 
 class SharedBlock:
-    """Views of the mapping: ``control``, ``counters``, ``latency``, ``frames`` (float64) and
-    the text areas ``estr`` (parent → child) and ``error`` (child → parent)."""
+    """Views of the mapping: ``control`` and ``counters`` (0-d records of ``CONTROL`` and
+    ``COUNTERS``: ``block.control["seq"]``), ``latency`` (float64 µs ring), ``frames``
+    (``FRAME`` records) and the text areas ``estr`` (parent → child) and ``error``
+    (child → parent)."""
 
     def __init__(self, fd: int) -> None:
         self._map = mmap.mmap(fd, SIZE)
         offset = 0
 
-        def view(count: int) -> np.ndarray:
+        def view(dtype: np.dtype, count: int) -> np.ndarray:
             nonlocal offset
-            out = np.frombuffer(self._map, dtype=np.float64, count=count, offset=offset)
-            offset += count * 8
+            out = np.frombuffer(self._map, dtype=dtype, count=count, offset=offset)
+            offset += count * dtype.itemsize
             return out
 
-        self.control = view(CONTROL)
-        self.counters = view(N_COUNTERS)
-        self.latency = view(LATENCY_RING)
-        self.frames = view(FRAME_RING * FRAME_WIDTH).reshape(FRAME_RING, FRAME_WIDTH)
+        self.control = view(CONTROL, 1).reshape(())
+        self.counters = view(COUNTERS, 1).reshape(())
+        self.latency = view(np.dtype(np.float64), LATENCY_RING)
+        self.frames = view(FRAME, FRAME_RING)
         self._estr_at = offset
         self._error_at = offset + ESTR_BYTES
 

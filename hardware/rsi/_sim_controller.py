@@ -25,6 +25,7 @@ the XML, ``step_frame`` and ``receive_frame``). Live: ``start(address)`` runs th
 from __future__ import annotations
 
 import collections
+import logging
 import math
 import threading
 import time
@@ -40,6 +41,8 @@ from core.kinematics import HOME_JOINTS, JOINT_LOWER, JOINT_UPPER, racket_joints
 from ._codec import FloatArray, RobFrame, RsiProtocolError, SenFrame, build_rob, parse_sen
 from ._motion import advance_motion, pose_matrix, record_pose, track_window
 from ._transport import Address, UdpTransport
+
+log = logging.getLogger(__name__)
 
 _SUBSTEP_S = 0.0005  # motion integration step
 _SPEED_SCATTER = 0.02  # relative per-command spread of the top speed (repeatability)
@@ -506,6 +509,7 @@ class SimKukaController:
             try:
                 data = self.step(next_tick)
             except Exception as exc:  # a controller fault stops RSI, as on the real one
+                log.exception("simulated controller: cycle failed")
                 with self._lock:
                     self._halt(f"controller fault: {type(exc).__name__}: {exc}")
                 data = None
