@@ -901,8 +901,12 @@ class Recorder:
         """Write what is queued; paced (``until``: monotonic s), stop at that time."""
         n = 0
         while self._queue:
-            if until is not None and time.monotonic() > until:
-                return  # the rest waits for the loop's next idle()
+            if (
+                until is not None
+                and time.monotonic() > until
+                and len(self._queue) < self._capacity // 2
+            ):
+                return  # the rest waits for the loop's next idle(); half full, never drop
             channel, t, payload = self._queue.popleft()
             if channel == _BEGIN:
                 self._guarded(lambda t=t, payload=payload: self._open(t, *payload))
