@@ -20,7 +20,7 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -32,6 +32,7 @@ from core.prediction import ImpactPrediction, NoPrediction
 from core.safety import GapTracker, RacketSetpoint, SafetyEnvelope, Watchdog, derived_timeout
 from core.vision import Blob, StereoMeasurement, StereoPipeline, StereoRig
 
+from .recording import channels as msg
 from .state import Mode, TransitionRefused, TunableParams
 from .throws import ThrowLog
 
@@ -147,17 +148,17 @@ class LatencyStats:
 # -- the loop -----------------------------------------------------------------------------
 
 
-def _blob_payload(blob: Blob | None, px: FloatArray | None, roi: bool) -> dict[str, Any]:
+def _blob_payload(blob: Blob | None, px: FloatArray | None, roi: bool) -> msg.Detection:
     if px is None:
-        return {"found": False, "u": None, "v": None, "area": None, "aspect": None, "roi": roi}
-    return {
-        "found": True,
-        "u": float(px[0]),
-        "v": float(px[1]),
-        "area": None if blob is None else float(blob.area_px),
-        "aspect": None if blob is None else float(blob.aspect),
-        "roi": roi,
-    }
+        return msg.Detection(found=False, u=None, v=None, area=None, aspect=None, roi=roi)
+    return msg.Detection(
+        found=True,
+        u=float(px[0]),
+        v=float(px[1]),
+        area=None if blob is None else float(blob.area_px),
+        aspect=None if blob is None else float(blob.aspect),
+        roi=roi,
+    )
 
 
 @dataclass(frozen=True)
@@ -315,7 +316,7 @@ class ControlLoop:
             self.watchdog_trips += kind == "watchdog"
             self.script = None
             self._set_mode(t, Mode.FAULT, reason)
-            self.record("/fault", t, {"fault": kind, "detail": reason})
+            self.record("/fault", t, msg.Fault(fault=kind, detail=reason))
 
     def reset(self, t: float) -> None:
         if self.mode not in (Mode.ESTOPPED, Mode.FAULT):
@@ -330,7 +331,7 @@ class ControlLoop:
         self.settings = settings
         self._dirty = True
         self.juggler.configure(settings)
-        self.record("/params", t, {"params": params_from_settings(settings).model_dump()})
+        self.record("/params", t, msg.Params(params=params_from_settings(settings).model_dump()))
 
     # -- inputs ---------------------------------------------------------------------------
     def on_robot(self, t: float) -> None:
@@ -483,7 +484,7 @@ class ControlLoop:
             self.errors += 1
             log.exception("controller failed at %.3f s", t)
             self.juggler.reset(t)
-            self.record("/fault", t, {"fault": "controller", "detail": str(exc)})
+            self.record("/fault", t, msg.Fault(fault="controller", detail=str(exc)))
             result = None
         if before is Phase.WAITING and self.juggler.phase is Phase.TRACKING:
             self.throw_id += 1
@@ -511,7 +512,7 @@ class ControlLoop:
                 self.record(
                     "/throw",
                     ev.t,
-                    {"throw_id": self.throw_id, "event": ev.kind.value, "bounces": bounces},
+                    msg.ThrowEvent(throw_id=self.throw_id, event=ev.kind, bounces=bounces),
                 )
             if ev.phase is not None and self.armed and self.mode is not Mode.ARMED:
                 self._set_mode(ev.t, PHASE_MODE[self.juggler.phase], ev.detail)
@@ -531,7 +532,7 @@ class ControlLoop:
         self.mode_reason = reason
         self.mode_changes.append(ModeChange(t, mode, reason))
         del self.mode_changes[:-64]
-        self.record("/mode", t, {"mode": mode.value, "reason": reason})
+        self.record("/mode", t, msg.ModeChange(mode=mode, reason=reason))
 
     def record(self, channel: str, t: float, payload: dict) -> None:
         """Queue one message for the recorder, if there is one (never blocks)."""
@@ -555,60 +556,60 @@ class ControlLoop:
             self.record(
                 "/measurement",
                 t,
-                {
-                    "throw_id": self.throw_id,
-                    "p": m.p_world,
-                    "cov": m.cov.reshape(-1),
-                    "residual_px": m.residual_px,
-                },
+                msg.Measurement(
+                    throw_id=self.throw_id,
+                    p=m.p_world,
+                    cov=m.cov.reshape(-1),
+                    residual_px=m.residual_px,
+                ),
             )
         if isinstance(result, ImpactPrediction):
             self.record(
                 "/prediction",
                 t,
-                {
-                    "throw_id": self.throw_id,
-                    "predictor": self.settings.predictor.kind,
-                    "n": result.n,
-                    "ok": True,
-                    "reason": "",
-                    "position": result.position,
-                    "velocity": result.velocity,
-                    "time": result.time,
-                    "cov": result.cov.reshape(-1),
-                },
+                msg.ImpactPrediction(
+                    throw_id=self.throw_id,
+                    predictor=self.settings.predictor.kind,
+                    n=result.n,
+                    ok=True,
+                    reason="",
+                    position=result.position,
+                    velocity=result.velocity,
+                    time=result.time,
+                    cov=result.cov.reshape(-1),
+                ),
             )
         elif isinstance(result, NoPrediction):
             self.record(
                 "/prediction",
                 t,
-                {
-                    "throw_id": self.throw_id,
-                    "predictor": self.settings.predictor.kind,
-                    "n": result.n,
-                    "ok": False,
-                    "reason": result.reason,
-                    "position": None,
-                    "velocity": None,
-                    "time": None,
-                    "cov": None,
-                },
+                msg.ImpactPrediction(
+                    throw_id=self.throw_id,
+                    predictor=self.settings.predictor.kind,
+                    n=result.n,
+                    ok=False,
+                    reason=result.reason,
+                    position=None,
+                    velocity=None,
+                    time=None,
+                    cov=None,
+                ),
             )
         stroke = self.juggler.stroke
         self.record(
             "/controller",
             t,
-            {
-                "mode": self.mode.value,
-                "setpoint": self.setpoint.as_array(),
-                "stroke": None
+            msg.ControllerOutput(
+                mode=self.mode,
+                setpoint=self.setpoint.as_array(),
+                stroke=None
                 if stroke is None
-                else {
-                    "t_impact": stroke.t_impact,
-                    "t_up": stroke.t_up,
-                    "t_down": stroke.t_down,
-                    "racket_speed": stroke.racket_speed,
-                },
-                "pid": self.juggler.pid.integral,
-            },
+                else msg.Stroke(
+                    t_impact=stroke.t_impact,
+                    t_up=stroke.t_up,
+                    t_down=stroke.t_down,
+                    racket_speed=stroke.racket_speed,
+                ),
+                pid=self.juggler.pid.integral,
+            ),
         )

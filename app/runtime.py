@@ -52,7 +52,8 @@ from .clock import WallClock
 from .devices import DeviceError, Devices, open_devices
 from .loop import ControlLoop, apply_params, params_from_settings
 from .metrics import RuntimeMetrics
-from .recorder import Recorder, rsi_payload
+from .recording import channels as msg
+from .recording.writer import Recorder
 from .state import (
     CameraHealth,
     Mode,
@@ -324,7 +325,7 @@ class Runtime:
                     },
                     t_run=now,
                 )
-                self.recorder.record("/params", now, {"params": self._params.model_dump()})
+                self.recorder.record("/params", now, msg.Params(params=self._params.model_dump()))
             start, joints = self._robot_setpoint()
             self.loop.arm(now, start, joints)
             self._publish_mode()
@@ -431,7 +432,7 @@ class Runtime:
         sim = self._simulator("fault injection")
         with self._lock:
             sim.inject_fault(spec)
-            self.loop.record("/fault", self.now(), {"fault": "injected", "detail": spec})
+            self.loop.record("/fault", self.now(), msg.Fault(fault="injected", detail=spec))
 
     def _simulator(self, what: str):
         if self.sim is None:
@@ -834,7 +835,7 @@ class Runtime:
             last = cycle
             t = cycle.t - t0
             if recording:
-                payload = rsi_payload(cycle)
+                payload = msg.rsi_message(cycle)
                 if payload is not None:
                     self.loop.record("/rsi", t, payload)
             if moves is not None:
@@ -912,7 +913,7 @@ class Runtime:
             ball = self.sim.snapshot().state
             if ball is not None:
                 truth = ball[:3]
-                loop.record("/truth", now, {"p": ball[:3], "v": ball[3:6], "spin": ball[6:9]})
+                loop.record("/truth", now, msg.Truth(p=ball[:3], v=ball[3:6], spin=ball[6:9]))
             robot_stats = self.sim.robot.stats
             if not robot_stats.running:
                 sim_faults.append(f"simulated controller stopped: {robot_stats.stop_reason}")

@@ -38,7 +38,7 @@ from .api import (
 from .api.recordings import make_router as make_recordings_router
 from .auth import BEARER_SCHEME, ApiToken, make_require_token, resolve_token
 from .guard import ApiRules, Guard, HostPolicy
-from .recordings import RecordingStore
+from .recording.store import RecordingStore
 from .runtime import Runtime
 from .runtime_process import RuntimeProcess
 from .scene import Scene3D

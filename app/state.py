@@ -10,7 +10,7 @@ reference and never mutate it. Commands go through the runtime's methods:
     runtime.home() / move_test(dz)                     operator moves of a disarmed robot
     runtime.throw(Throw | None)                        simulated rig only, else SimulatorOnly
     runtime.inject_fault(spec: str)                    simulated rig only, e.g. "desync", "drop:0.01"
-    runtime.recorder                                   the Recorder (app.recorder) or None
+    runtime.recorder                                   the Recorder (app.recording.writer) or None
 """
 
 from __future__ import annotations

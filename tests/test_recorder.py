@@ -15,9 +15,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-import app.recorder as recorder_module
-from app.recorder import DERIVED_CHANNELS, RECORDED_CHANNELS, Recorder, rsi_payload
-from app.recordings import METADATA_RUN, METADATA_START, PART_SUFFIX, RecordingStore
+from app.recording import foxglove_scene, run_file
+from app.recording.channels import DERIVED_CHANNELS, RECORDED_CHANNELS, SCHEMAS, rsi_message
+from app.recording.layout import PART_SUFFIX
+from app.recording.run_metadata import METADATA_RUN, METADATA_START
+from app.recording.store import RecordingStore
+from app.recording.writer import Recorder
 from core import Settings, abc_to_matrix, quat_wxyz_to_matrix, xyzw_to_wxyz
 from core.settings import RecordingSettings
 
@@ -360,7 +363,7 @@ def test_a_bug_in_scene_derivation_skips_the_message_not_the_recording(tmp_path,
     def broken(*args):
         raise RuntimeError("scene bug")
 
-    monkeypatch.setattr(recorder_module._SceneBuilder, "on_rsi", staticmethod(broken))
+    monkeypatch.setattr(foxglove_scene.SceneBuilder, "on_rsi", staticmethod(broken))
     rsi = next(m for m in frame_messages(0) if m[0] == "/rsi")
     good = ("/mode", 2.0, {"mode": "waiting", "reason": "ok"})
     rec, path = record_run(tmp_path, [rsi, good])
@@ -369,19 +372,19 @@ def test_a_bug_in_scene_derivation_skips_the_message_not_the_recording(tmp_path,
     assert [m[0] for m in read_all(path)[2]] == ["/mode"]
 
 
-def test_rsi_payload_of_an_answered_cycle_is_a_valid_rsi_message(tmp_path):
+def test_rsi_message_of_an_answered_cycle_is_a_valid_rsi_message(tmp_path):
     from hardware.rsi import RobFrame, RsiCycle
 
     rist = np.array([0.5, 0.0, 0.45, 0.0, 0.1, -0.05])
     korr = np.array([0.01, 0.0, -0.02, 0.0, 0.001, 0.0])
     frame = RobFrame(1012, "KUKA", rist, None, None, None, 3)
     cycle = RsiCycle(2.5, frame, korr, 180.0, False)
-    payload = rsi_payload(cycle)
-    required = set(recorder_module._SCHEMAS["juggler.RsiCycle"]["required"])
+    payload = rsi_message(cycle)
+    required = set(SCHEMAS["juggler.RsiCycle"]["required"])
     assert set(payload) == required - {"t_mono"}  # the writer adds t_mono
-    no_delay = rsi_payload(cycle._replace(frame=RobFrame(1024, "", rist, *[None] * 4)))
+    no_delay = rsi_message(cycle._replace(frame=RobFrame(1024, "", rist, *[None] * 4)))
     assert no_delay["delay"] == -1  # the controller sends no <Delay>
-    assert rsi_payload(cycle._replace(frame=RobFrame(1036, "", None, *[None] * 4))) is None
+    assert rsi_message(cycle._replace(frame=RobFrame(1036, "", None, *[None] * 4))) is None
     rec, path = record_run(tmp_path, [("/rsi", cycle.t, payload), ("/rsi", 2.512, no_delay)])
     assert (rec.stats.written, rec.stats.invalid) == (2, 0)
     msgs = read_all(path)[2]
@@ -399,7 +402,7 @@ def test_rsi_payload_of_an_answered_cycle_is_a_valid_rsi_message(tmp_path):
 
 
 def test_full_disk_stops_recording_with_a_fault_and_a_new_run_retries(tmp_path, monkeypatch):
-    monkeypatch.setattr(recorder_module, "_open_output", lambda path: open("/dev/full", "wb"))
+    monkeypatch.setattr(run_file, "open_output", lambda path: open("/dev/full", "wb"))
     rec = make_recorder(tmp_path)
     rec.start()
     try:

@@ -16,7 +16,7 @@ from jsonschema import Draft7Validator, Draft202012Validator
 from mcap.reader import make_reader
 
 from app.config import load_settings
-from app.recordings import RecordingStore
+from app.recording.store import RecordingStore
 from app.runtime import Runtime
 from app.state import Mode
 

@@ -23,17 +23,11 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from app.api.recordings import make_router
-from app.recorder import DERIVED_CHANNELS
-from app.recordings import (
-    MCAP_MAGIC,
-    PART_SUFFIX,
-    InvalidRecordingId,
-    RecordingFileError,
-    RecordingNotFound,
-    RecordingStore,
-    load_recording,
-    validate_id,
-)
+from app.recording.channels import DERIVED_CHANNELS
+from app.recording.errors import InvalidRecordingId, RecordingFileError, RecordingNotFound
+from app.recording.layout import MCAP_MAGIC, PART_SUFFIX, validate_id
+from app.recording.reader import load_recording
+from app.recording.store import RecordingStore
 
 from .test_recorder import make_recorder, run_messages
 
@@ -69,7 +63,7 @@ CHILD = textwrap.dedent(
     """
     import sys, time
     from pathlib import Path
-    from app.recorder import Recorder
+    from app.recording.writer import Recorder
     from core.settings import RecordingSettings
     from tests.test_recorder import frame_messages
 

@@ -10,7 +10,8 @@ import pytest
 
 from app.cli import main
 from app.evaluation.predictors import read_trajectory_csv
-from app.recorder import DERIVED_CHANNELS, RECORDED_CHANNELS, Recorder
+from app.recording.channels import DERIVED_CHANNELS, RECORDED_CHANNELS
+from app.recording.writer import Recorder
 from core import FlightModel, Settings, sample_throw
 from core.prediction import ImpactPrediction, bounce_prior, make_predictor, measure_throw
 from core.settings import RecordingSettings
@@ -176,7 +177,8 @@ def test_a_recording_with_monotonic_log_times_still_replays_exports_and_lists(tm
     the run's clock (tests/data/README.md)."""
     import shutil
 
-    from app.recordings import RecordingStore, load_recording
+    from app.recording.reader import load_recording
+    from app.recording.store import RecordingStore
 
     old = Path(__file__).parent / "data" / "recording-monotonic-log-times.mcap"
     loaded = load_recording(old, ["/measurement"])
@@ -271,7 +273,8 @@ def test_bad_inputs_exit_2_with_a_message_naming_the_problem(tmp_path, capsys, r
 def test_a_simulated_throw_records_replays_and_exports(tmp_path):
     """The closed loop on the batch simulator, recorded by the real recorder."""
     from app.batch import BatchSim
-    from app.recordings import RecordingStore, load_recording
+    from app.recording.reader import load_recording
+    from app.recording.store import RecordingStore
 
     settings = Settings()
     rec = Recorder(RecordingSettings(dir=tmp_path / "rec"), settings)

@@ -9,8 +9,8 @@ from pydantic import ValidationError
 
 from app.config import load_settings
 from app.devices import DeviceError
-from app.recorder import _SCHEMAS
-from app.recordings import RecordingStore
+from app.recording.channels import SCHEMAS
+from app.recording.store import RecordingStore
 from app.runtime import Runtime
 from app.state import Mode, SystemState, TransitionRefused
 from core import Settings, Throw
@@ -268,7 +268,7 @@ def test_a_live_run_records_every_rsi_cycle_and_the_racket_tf(tmp_path, responde
     tfs = [(t, p) for topic, _, t, p in msgs if topic == "/tf"]
     modes = [t for topic, _, t, _ in msgs if topic == "/mode"]
     assert {name for topic, name, _, _ in msgs if topic == "/rsi"} == {"juggler.RsiCycle"}
-    schema = _SCHEMAS["juggler.RsiCycle"]
+    schema = SCHEMAS["juggler.RsiCycle"]
     assert all(_conforms(schema, p) for _, p in rsi)
     assert all(set(p) == set(schema["required"]) for _, p in rsi)
 

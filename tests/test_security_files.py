@@ -17,7 +17,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.auth import ApiToken
-from app.recordings import RecordingStore
+from app.recording.store import RecordingStore
 from app.runtime import Runtime
 from app.server import create_app
 from core import Settings
@@ -164,7 +164,7 @@ def test_a_full_folder_keeps_the_cut_off_recording_and_says_it_waits(tmp_path, m
     before = part.read_bytes()
     store = RecordingStore(tmp_path / "recordings")
     monkeypatch.setattr(shutil, "disk_usage", _full(4096))
-    with caplog.at_level(logging.WARNING, logger="app.recordings"):
+    with caplog.at_level(logging.WARNING, logger="app.recording"):
         assert store.recover_incomplete() == []
     (waiting,) = store.waiting
     assert waiting.name == part.name and waiting.free_bytes == 4096
@@ -178,25 +178,25 @@ def test_a_full_folder_keeps_the_cut_off_recording_and_says_it_waits(tmp_path, m
 
 
 def test_a_folder_that_fills_up_during_recovery_loses_nothing(tmp_path, monkeypatch, caplog):
-    import app.recordings as recordings
+    from app.recording import salvage
 
     part = _cut_off(tmp_path / "recordings")
     before = part.read_bytes()
-    real = recordings._salvage_chunks
+    real = salvage.salvage_chunks
 
     def disk_full(source, out_path, recovered_from):
         out_path.write_bytes(b"\x89MCAP0\r\n partial")  # some of the copy made it
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(recordings, "_salvage_chunks", disk_full)
+    monkeypatch.setattr(salvage, "salvage_chunks", disk_full)
     store = RecordingStore(tmp_path / "recordings")
-    with caplog.at_level(logging.WARNING, logger="app.recordings"):
+    with caplog.at_level(logging.WARNING, logger="app.recording"):
         assert store.recover_incomplete() == []
     assert [w.name for w in store.waiting] == [part.name]
     assert "waits for free space" in caplog.text
     assert part.read_bytes() == before
     assert sorted(p.name for p in part.parent.iterdir()) == [part.name]
-    monkeypatch.setattr(recordings, "_salvage_chunks", real)
+    monkeypatch.setattr(salvage, "salvage_chunks", real)
     assert len(store.recover_incomplete()) == 1 and store.waiting == ()
 
 

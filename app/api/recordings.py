@@ -14,7 +14,8 @@ from fastapi import APIRouter, Depends, HTTPException, Path, Response, status
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field
 
-from app.recordings import InvalidRecordingId, RecordingInfo, RecordingNotFound, RecordingStore
+from app.recording.errors import InvalidRecordingId, RecordingNotFound
+from app.recording.store import RecordingInfo, RecordingStore
 
 MEDIA_TYPE = "application/octet-stream"  # MCAP has no registered media type
 

@@ -13,8 +13,9 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from tqdm import tqdm
 
-from app.recorder import Recorder
-from app.recordings import PART_SUFFIX, RecordingStore
+from app.recording.layout import PART_SUFFIX
+from app.recording.store import RecordingStore
+from app.recording.writer import Recorder
 from core import Settings
 
 FRAME_HZ = 60.0

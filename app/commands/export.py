@@ -26,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def export_csv(path: str | Path, out_dir: str | Path) -> tuple[list[Path], int, int]:
     """Write one CSV per throw; returns (files, malformed messages, repeated times dropped)."""
-    from app.recordings import RecordingFileError, load_recording, measurements_by_throw
+    from app.recording.errors import RecordingFileError
+    from app.recording.reader import load_recording, measurements_by_throw
 
     loaded = load_recording(path, ["/measurement"])
     by_throw, malformed = measurements_by_throw(loaded)
@@ -56,7 +57,7 @@ def export_csv(path: str | Path, out_dir: str | Path) -> tuple[list[Path], int, 
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.recordings import RecordingFileError
+    from app.recording.errors import RecordingFileError
 
     try:
         files, malformed, repeated = export_csv(args.file, args.csv)

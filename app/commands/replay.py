@@ -107,7 +107,8 @@ def _final(pred: dict | None) -> dict | None:
 
 def replay(loaded, settings, kind: str | None, pinned: set[str] = frozenset()) -> dict:
     """Compare re-run predictions with the live ones; see the module docstring."""
-    from app.recordings import RecordingFileError, measurements_by_throw
+    from app.recording.errors import RecordingFileError
+    from app.recording.reader import measurements_by_throw
     from core.prediction import ImpactPrediction, bounce_prior, make_predictor
 
     by_throw, malformed = measurements_by_throw(loaded)
@@ -228,7 +229,8 @@ def run(args: argparse.Namespace) -> int:
 
     from app.cli import settings_from_args
     from app.config import parse_assignments
-    from app.recordings import RecordingFileError, load_recording
+    from app.recording.errors import RecordingFileError
+    from app.recording.reader import load_recording
 
     settings = settings_from_args(args)
     out = sys.stderr if args.json == "-" else sys.stdout

@@ -1,0 +1,283 @@
+"""Rescue a cut-off chunked MCAP file without re-encoding it.
+
+mcap's own ``StreamReader`` walks the records (chunks emitted whole); each chunk is opened by
+mcap's ``breakup_chunk`` with its CRC checked. The complete records before the first
+incomplete or corrupt one are copied verbatim — their offsets stay valid — and a new summary
+(schemas, channels, statistics, chunk, metadata and attachment indexes) and footer are
+written after them, so any MCAP reader can seek in the result. Files with messages outside
+chunks raise ``NotChunked``; ``recovery`` then rewrites them record by record.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import struct
+from pathlib import Path
+from typing import IO, Any
+
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.exceptions import EndOfFile, McapError
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+)
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+from .errors import RecordingFileError
+from .layout import MCAP_MAGIC
+from .run_metadata import METADATA_START, REBUILT_METADATA, ThrowIndex, recovered_run
+
+logger = logging.getLogger(__name__)
+
+RECORD_LIMIT = 512 * 2**20  # a record larger than this in a recording is corruption
+# how a damaged record shows in mcap's readers: a short read, bad lengths or strings, a
+# failed CRC (a ValueError), a broken zstd or lz4 frame
+CORRUPT = (McapError, ValueError, struct.error, zstandard.ZstdError, RuntimeError)
+_OPCODES: dict[type, int] = {
+    Header: Opcode.HEADER,
+    Chunk: Opcode.CHUNK,
+    MessageIndex: Opcode.MESSAGE_INDEX,
+    Metadata: Opcode.METADATA,
+    Attachment: Opcode.ATTACHMENT,
+    Message: Opcode.MESSAGE,
+    Schema: Opcode.SCHEMA,
+    Channel: Opcode.CHANNEL,
+}
+
+
+class NotChunked(Exception):
+    """The file has records the verbatim salvage cannot index (e.g. unchunked messages)."""
+
+
+class _Stop(Exception):
+    """The data section ends before this record (cut off, corrupt, or the summary)."""
+
+
+class _CountingReader:
+    """The source file as mcap reads it: counts the offset, and a short read is the end."""
+
+    def __init__(self, f: IO[bytes]) -> None:
+        self._f = f
+        self.offset = f.tell()
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._f.read(n)
+        if 0 < n != len(data):
+            raise EndOfFile()  # the record is cut off: the data section ends before it
+        self.offset += len(data)
+        return data
+
+
+class _Salvage:
+    """What the salvage learns from the records, and where the copied data section ends."""
+
+    def __init__(self, source: IO[bytes], recovered_from: str) -> None:
+        self._fd = source.fileno()
+        self._name = recovered_from
+        self.header_seen = False
+        self.data_end = len(MCAP_MAGIC)
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.counts: dict[int, int] = {}
+        self.throw_channels: set[int] = set()
+        self.index = ThrowIndex()
+        self.start_meta: dict[str, str] = {}
+        self.chunks: list[ChunkIndex] = []
+        self.metadata_indexes: list[MetadataIndex] = []
+        self.attachment_indexes: list[AttachmentIndex] = []
+        self._pending: tuple[ChunkIndex, set[int]] | None = None  # last chunk, its channels
+
+    def take(self, record: Any, start: int, end: int) -> None:
+        """One complete record at ``start``..``end`` of the source; raises ``_Stop``."""
+        if os.pread(self._fd, 1, start) != bytes([_OPCODES.get(type(record), 0)]):
+            raise _Stop("a record mcap's reader skips (unknown) or a summary record")
+        if not self.header_seen and not isinstance(record, Header):
+            raise RecordingFileError(f"{self._name}: not an MCAP file (no header)")
+        if isinstance(record, MessageIndex):
+            self._message_index(record, start, end)
+            return
+        self.close_chunk(at_end=False)
+        if isinstance(record, Header):
+            self.header_seen = True
+        elif isinstance(record, Chunk):
+            self._chunk(record, start, end)
+        elif isinstance(record, Metadata):
+            if record.name == METADATA_START:
+                self.start_meta = dict(record.metadata)
+            if record.name not in REBUILT_METADATA:
+                self.metadata_indexes.append(MetadataIndex(start, end - start, record.name))
+        elif isinstance(record, Attachment):
+            self.attachment_indexes.append(
+                AttachmentIndex(
+                    offset=start,
+                    length=end - start,
+                    log_time=record.log_time,
+                    create_time=record.create_time,
+                    data_size=len(record.data),
+                    name=record.name,
+                    media_type=record.media_type,
+                )
+            )
+        else:  # a message, schema or channel outside chunks
+            raise NotChunked("records outside chunks")
+        self.data_end = end
+
+    def _message_index(self, record: MessageIndex, start: int, end: int) -> None:
+        if self._pending is None:
+            raise _Stop("a message index after no chunk")
+        chunk = self._pending[0]
+        chunk.message_index_offsets[record.channel_id] = start
+        chunk.message_index_length += end - start
+        self.data_end = end
+
+    def _chunk(self, chunk: Chunk, start: int, end: int) -> None:
+        """Open the chunk (mcap checks its CRC) and take in what it holds, all or nothing."""
+        try:
+            records = breakup_chunk(chunk, validate_crc=True)
+        except CORRUPT as exc:
+            raise _Stop(f"chunk at {start}: {exc}") from None
+        schemas = {r.id: r for r in records if isinstance(r, Schema)}
+        channels = {r.id: r for r in records if isinstance(r, Channel)}
+        throw_channels = self.throw_channels | {
+            c.id for c in channels.values() if c.topic == "/throw"
+        }
+        counts: dict[int, int] = {}
+        for r in records:
+            if isinstance(r, Message):
+                counts[r.channel_id] = counts.get(r.channel_id, 0) + 1
+                if r.channel_id in throw_channels:
+                    self.index.add_json(r.log_time / 1e9, r.data)  # kept in the file even if not
+        self.schemas.update(schemas)
+        self.channels.update(channels)
+        self.throw_channels = throw_channels
+        for channel_id, count in counts.items():
+            self.counts[channel_id] = self.counts.get(channel_id, 0) + count
+        index = ChunkIndex(
+            message_start_time=chunk.message_start_time,
+            message_end_time=chunk.message_end_time,
+            chunk_start_offset=start,
+            chunk_length=end - start,
+            message_index_offsets={},
+            message_index_length=0,
+            compression=chunk.compression,
+            compressed_size=len(chunk.data),
+            uncompressed_size=chunk.uncompressed_size,
+        )
+        self.chunks.append(index)
+        self._pending = (index, set(counts))
+
+    def close_chunk(self, at_end: bool) -> None:
+        """The last chunk's message indexes are complete, or it has none (readers then scan
+        the chunk); at the end, cut-off indexes are left out of the copy."""
+        if self._pending is None:
+            return
+        chunk, channels_in_chunk = self._pending
+        self._pending = None
+        if set(chunk.message_index_offsets) != channels_in_chunk:
+            chunk.message_index_offsets.clear()
+            chunk.message_index_length = 0
+            if at_end:
+                self.data_end = chunk.chunk_start_offset + chunk.chunk_length
+
+
+def salvage_chunks(source: IO[bytes], out_path: Path, recovered_from: str) -> tuple[int, int]:
+    """Copy the complete records of ``source`` into ``out_path`` and give it a new summary;
+    returns (messages, last log time in ns). Raises ``NotChunked`` for files it cannot
+    index this way, ``RecordingFileError`` for files that are not MCAP."""
+    source.seek(0)
+    if source.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+        raise RecordingFileError(f"{recovered_from}: not an MCAP file")
+    stream = _CountingReader(source)
+    reader = StreamReader(
+        stream,  # type: ignore[arg-type]  # mcap needs only read()
+        skip_magic=True,
+        emit_chunks=True,
+        record_size_limit=RECORD_LIMIT,
+    )
+    records = reader.records
+    scan = _Salvage(source, recovered_from)
+    while True:
+        start = stream.offset
+        try:
+            record = next(records)
+            scan.take(record, start, stream.offset)
+        except StopIteration:
+            break
+        except (_Stop, *CORRUPT) as exc:  # the data section ends before this record
+            logger.debug("recordings: salvage of %s stops at %d: %s", recovered_from, start, exc)
+            break
+    scan.close_chunk(at_end=True)
+    if not scan.header_seen:
+        raise RecordingFileError(f"{recovered_from}: not an MCAP file (no header)")
+    return _write(source, out_path, scan, recovered_from)
+
+
+def _write(
+    source: IO[bytes], out_path: Path, scan: _Salvage, recovered_from: str
+) -> tuple[int, int]:
+    """The copied data section, the rebuilt run metadata, a new summary and footer."""
+    messages = sum(scan.counts.values())
+    chunks = scan.chunks
+    first_ns = min((c.message_start_time for c in chunks), default=0)
+    last_ns = max((c.message_end_time for c in chunks), default=0)
+    duration = (last_ns - first_ns) / 1e9 if chunks else 0.0
+    metadata_indexes = list(scan.metadata_indexes)
+    with open(out_path, "wb") as out:
+        source.seek(0)
+        remaining = scan.data_end
+        while remaining:
+            block = source.read(min(remaining, 8 * 2**20))
+            out.write(block)
+            remaining -= len(block)
+        builder = RecordBuilder()
+        for name, data in recovered_run(
+            scan.index, scan.start_meta, messages, duration, recovered_from
+        ):
+            start = builder.count
+            Metadata(name=name, metadata=data).write(builder)
+            metadata_indexes.append(
+                MetadataIndex(scan.data_end + start, builder.count - start, name)
+            )
+        DataEnd(data_section_crc=0).write(builder)
+        out.write(builder.end())
+        summary_start = out.tell()
+        for schema in scan.schemas.values():
+            schema.write(builder)
+        for channel in scan.channels.values():
+            channel.write(builder)
+        Statistics(
+            message_count=messages,
+            schema_count=len(scan.schemas),
+            channel_count=len(scan.channels),
+            attachment_count=len(scan.attachment_indexes),
+            metadata_count=len(metadata_indexes),
+            chunk_count=len(chunks),
+            message_start_time=first_ns,
+            message_end_time=last_ns,
+            channel_message_counts=dict(scan.counts),
+        ).write(builder)
+        for record in (*chunks, *scan.attachment_indexes, *metadata_indexes):
+            record.write(builder)
+        out.write(builder.end())
+        # summary CRC 0 = not given; no summary offsets (both optional in the format)
+        Footer(summary_start=summary_start, summary_offset_start=0, summary_crc=0).write(builder)
+        out.write(builder.end())
+        out.write(MCAP_MAGIC)
+        out.flush()
+        os.fsync(out.fileno())
+    return messages, last_ns
