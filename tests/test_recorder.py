@@ -16,7 +16,13 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 
 from app.recording import foxglove_scene, run_file
-from app.recording.channels import DERIVED_CHANNELS, RECORDED_CHANNELS, SCHEMAS, rsi_message
+from app.recording.channels import (
+    DERIVED_CHANNELS,
+    RECORDED_CHANNELS,
+    SCHEMAS,
+    rsi_message,
+    schema_name,
+)
 from app.recording.layout import PART_SUFFIX
 from app.recording.run_metadata import METADATA_RUN, METADATA_START
 from app.recording.store import RecordingStore
@@ -181,8 +187,9 @@ def test_every_channel_round_trips_with_schemas_and_index(tmp_path):
     topics = {m[0] for m in msgs}
     expected = {c for c in RECORDED_CHANNELS if "image" not in c} | set(DERIVED_CHANNELS)
     assert topics == expected
-    for topic, schema_name, schema_encoding, encoding, _, _ in msgs:
-        assert schema_name == (RECORDED_CHANNELS | DERIVED_CHANNELS)[topic]
+    for topic, name, schema_encoding, encoding, _, _ in msgs:
+        expected_name = DERIVED_CHANNELS.get(topic) or schema_name(RECORDED_CHANNELS[topic])
+        assert name == expected_name
         assert (schema_encoding, encoding) == ("jsonschema", "json")
     recorded = [m for m in msgs if m[0] in RECORDED_CHANNELS]
     # log times are the wall clock (Unix epoch, ns): the run's clock plus one offset; the

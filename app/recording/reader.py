@@ -15,13 +15,13 @@ from typing import IO, Any
 import numpy as np
 import numpy.typing as npt
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Message
+from mcap.records import Channel, Chunk, Message
 from mcap.stream_reader import StreamReader
 
 from .channels import RECORDED_CHANNELS, validate
 from .errors import InvalidMessage, RecordingFileError
 from .layout import MCAP_MAGIC
-from .salvage import CORRUPT, RECORD_LIMIT
+from .salvage import CORRUPT, RECORD_LIMIT, StrictReader, open_chunk
 
 logger = logging.getLogger(__name__)
 
@@ -59,16 +59,22 @@ def iter_complete_records(stream: IO[bytes]) -> Iterator[Any]:
 
     Stops quietly at the first incomplete or corrupt record (the cut).
     """
-    records = StreamReader(stream, validate_crcs=True, record_size_limit=RECORD_LIMIT).records
+    reader = StreamReader(
+        StrictReader(stream),  # type: ignore[arg-type]  # mcap needs only read()
+        emit_chunks=True,
+        record_size_limit=RECORD_LIMIT,
+    )
+    records = reader.records
     while True:
         try:
             record = next(records)
+            opened = open_chunk(record) if isinstance(record, Chunk) else [record]
         except StopIteration:
             return
         except CORRUPT as exc:  # truncation shows as EndOfFile, struct.error, zstd errors …
             logger.debug("recordings: stream ends at %s: %s", type(exc).__name__, exc)
             return
-        yield record
+        yield from opened
 
 
 def _open(path: Path) -> IO[bytes]:

@@ -68,19 +68,31 @@ class _Stop(Exception):
     """The data section ends before this record (cut off, corrupt, or the summary)."""
 
 
-class _CountingReader:
-    """The source file as mcap reads it: counts the offset, and a short read is the end."""
+class StrictReader:
+    """A recording file as mcap's readers read it: counts the offset; a read past the end
+    (a cut-off record, or a corrupt length) is the end of the file, not a huge allocation."""
 
     def __init__(self, f: IO[bytes]) -> None:
         self._f = f
         self.offset = f.tell()
+        self._size = os.fstat(f.fileno()).st_size
 
     def read(self, n: int = -1) -> bytes:
+        if n > self._size - self.offset:
+            raise EndOfFile()  # the record is cut off: the data section ends before it
         data = self._f.read(n)
         if 0 < n != len(data):
-            raise EndOfFile()  # the record is cut off: the data section ends before it
+            raise EndOfFile()
         self.offset += len(data)
         return data
+
+
+def open_chunk(chunk: Chunk) -> list[Any]:
+    """The schemas, channels and messages of one chunk, decompressed and CRC-checked by
+    mcap; one of ``CORRUPT`` when it is damaged."""
+    if chunk.uncompressed_size > RECORD_LIMIT:
+        raise ValueError(f"chunk claims {chunk.uncompressed_size} bytes uncompressed")
+    return breakup_chunk(chunk, validate_crc=True)
 
 
 class _Salvage:
@@ -148,7 +160,7 @@ class _Salvage:
     def _chunk(self, chunk: Chunk, start: int, end: int) -> None:
         """Open the chunk (mcap checks its CRC) and take in what it holds, all or nothing."""
         try:
-            records = breakup_chunk(chunk, validate_crc=True)
+            records = open_chunk(chunk)
         except CORRUPT as exc:
             raise _Stop(f"chunk at {start}: {exc}") from None
         schemas = {r.id: r for r in records if isinstance(r, Schema)}
@@ -202,7 +214,7 @@ def salvage_chunks(source: IO[bytes], out_path: Path, recovered_from: str) -> tu
     source.seek(0)
     if source.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
         raise RecordingFileError(f"{recovered_from}: not an MCAP file")
-    stream = _CountingReader(source)
+    stream = StrictReader(source)
     reader = StreamReader(
         stream,  # type: ignore[arg-type]  # mcap needs only read()
         skip_magic=True,
