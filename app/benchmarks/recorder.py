@@ -13,9 +13,11 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from tqdm import tqdm
 
+from app.recording import channels as msg
 from app.recording.layout import PART_SUFFIX
 from app.recording.store import RecordingStore
 from app.recording.writer import Recorder
+from app.state import Mode
 from core import Settings
 
 FRAME_HZ = 60.0
@@ -25,48 +27,50 @@ POOL = 2000  # frames in the real recording that the generated file repeats
 def frame_messages(rng: np.random.Generator, t: float, i: int) -> list[tuple[str, float, dict]]:
     """What the loop records per camera frame: 2 detections, a measurement, a prediction,
     the controller output and 3 RSI cycles (12 ms cycle at 60 Hz frames → up to 2; 3 is the
-    4 ms worst case's share rounded down), with numpy arrays as the loop produces them."""
+    4 ms worst case's share rounded down), built with the channel types and numpy arrays as
+    the loop builds them."""
     p = np.array([2.0 - 0.05 * i, 0.01 * i, 1.3 - 0.01 * i]) + rng.normal(0, 1e-3, 3)
-    det = {
-        "found": True,
-        "u": float(rng.uniform(0, 640)),
-        "v": float(rng.uniform(0, 480)),
-        "area": 50.0,
-        "aspect": 1.04,
-        "roi": [300, 200, 48, 48],
-    }
+    det = {"found": True, "area": 50.0, "aspect": 1.04, "roi": [300, 200, 48, 48]}
     msgs = [
-        ("/camera/left/detection", t, det),
-        ("/camera/right/detection", t, dict(det, u=float(rng.uniform(0, 640)))),
+        (
+            "/camera/left/detection",
+            t,
+            msg.Detection(u=float(rng.uniform(0, 640)), v=float(rng.uniform(0, 480)), **det),
+        ),
+        (
+            "/camera/right/detection",
+            t,
+            msg.Detection(u=float(rng.uniform(0, 640)), v=float(rng.uniform(0, 480)), **det),
+        ),
         (
             "/measurement",
             t,
-            {"throw_id": 1, "p": p, "cov": np.eye(3).ravel() * 2e-6, "residual_px": 0.3},
+            msg.Measurement(throw_id=1, p=p, cov=np.eye(3).ravel() * 2e-6, residual_px=0.3),
         ),
         (
             "/prediction",
             t,
-            {
-                "throw_id": 1,
-                "predictor": "ukf",
-                "n": i + 1,
-                "ok": True,
-                "reason": None,
-                "position": p * 0.5,
-                "velocity": -p,
-                "time": t + 0.5,
-                "cov": np.eye(7).ravel() * 1e-4,
-            },
+            msg.ImpactPrediction(
+                throw_id=1,
+                predictor="ukf",
+                n=i + 1,
+                ok=True,
+                reason=None,
+                position=p * 0.5,
+                velocity=-p,
+                time=t + 0.5,
+                cov=np.eye(7).ravel() * 1e-4,
+            ),
         ),
         (
             "/controller",
             t,
-            {
-                "mode": "tracking",
-                "setpoint": np.array([0.5, 0.0, 0.45, 0.0, 0.0]),
-                "stroke": "hold",
-                "pid": {"ex": 0.01, "ey": -0.02},
-            },
+            msg.ControllerOutput(
+                mode=Mode.TRACKING,
+                setpoint=np.array([0.5, 0.0, 0.45, 0.0, 0.0]),
+                stroke=msg.Stroke(t_impact=t + 0.5, t_up=t + 0.4, t_down=t + 0.6, racket_speed=1.2),
+                pid=np.array([0.01, -0.02]),
+            ),
         ),
     ]
     for k in range(3):
@@ -75,14 +79,14 @@ def frame_messages(rng: np.random.Generator, t: float, i: int) -> list[tuple[str
             (
                 "/rsi",
                 t + 0.004 * k,
-                {
-                    "ipoc": 12 * (3 * i + k),
-                    "rist": rist,
-                    "rkorr": np.zeros(6),
-                    "reply_us": 150.0,
-                    "late": False,
-                    "delay": 0,
-                },
+                msg.RsiCycleMessage(
+                    ipoc=12 * (3 * i + k),
+                    rist=rist,
+                    rkorr=np.zeros(6),
+                    reply_us=150.0,
+                    late=False,
+                    delay=0,
+                ),
             )
         )
     return msgs

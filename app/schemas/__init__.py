@@ -1,2 +1,2 @@
 """Foxglove's official JSON schemas as package data (see README.md here), read with
-``importlib.resources.files("app.schemas")`` by the recorder."""
+``importlib.resources.files("app.schemas")`` by ``app.recording.channels``."""
