@@ -42,16 +42,27 @@ def _messages(path: Path) -> list[tuple[str, int, bytes]]:
         ]
 
 
+def _wait_for_a_flush(rec, before: int) -> None:
+    """Until the writer has drained its queue and flushed since the burst began (its file
+    was ``before`` bytes then; its flushes are timed: a fixed sleep gives one chunk on a
+    loaded machine)."""
+    deadline = time.monotonic() + 10.0
+    while (rec.stats.queued or rec.stats.bytes == before) and time.monotonic() < deadline:
+        time.sleep(0.005)
+
+
 def _chunked_recording(tmp_path: Path) -> Path:
     """A finished recording with several chunks (the writer flushes between bursts)."""
     rec = make_recorder(tmp_path)
     rec.start()
     try:
         rec.begin_run({"test": "chunks"})
+        burst_start = rec.stats.bytes
         for k, (channel, t, payload) in enumerate(run_messages(frames=40)):
             rec.record(channel, t, payload)
             if k % 60 == 59:
-                time.sleep(0.07)
+                _wait_for_a_flush(rec, burst_start)
+                burst_start = rec.stats.bytes
         rec.end_run()
     finally:
         rec.stop()

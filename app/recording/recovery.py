@@ -108,35 +108,10 @@ def recover_file(folder: Path, path: Path, recording_id: str) -> RecoveryReport 
             recording_id = new_recording_id(folder, datetime.now(UTC))
             target = folder / f"{recording_id}{RECORDING_SUFFIX}"
         tmp = folder / f".{recording_id}.recovering"
-        try:
-            try:
-                messages, last_ns = salvage.salvage_chunks(source, tmp, path.name)
-            except salvage.NotChunked as exc:
-                logger.info("recordings: %s: %s; re-writing it record by record", path.name, exc)
-                source.seek(0)
-                messages, last_ns = _copy_records(source, tmp, path.name)
-        except RecordingFileError as exc:
-            tmp.unlink(missing_ok=True)
-            raise RecordingFileError(f"{exc}; moved to {set_aside(path).name}") from None
-        except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            if exc.errno in _NO_SPACE:  # filled up while copying: the source is intact
-                raise NoSpace from None
-            raise
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+        messages, last_ns = _copy(source, tmp, path)
     if messages == 0:
         tmp.unlink()
-        if path.name.endswith(PART_SUFFIX):
-            path.unlink()  # cut before its first flush: nothing to keep
-            logger.warning("recordings: %s held no complete message; removed", path.name)
-        else:
-            logger.warning(
-                "recordings: %s held no complete message; moved to %s",
-                path.name,
-                set_aside(path).name,
-            )
+        _nothing_to_keep(path)
         return None
     os.replace(tmp, target)
     if path != target:
@@ -159,64 +134,123 @@ def recover_file(folder: Path, path: Path, recording_id: str) -> RecoveryReport 
     return report
 
 
+def _copy(source: IO[bytes], tmp: Path, path: Path) -> tuple[int, int]:
+    """The complete records of ``source`` into ``tmp``: chunks verbatim, else record by
+    record; ``tmp`` is gone again after any failure."""
+    try:
+        try:
+            return salvage.salvage_chunks(source, tmp, path.name)
+        except salvage.NotChunked as exc:
+            logger.info("recordings: %s: %s; re-writing it record by record", path.name, exc)
+            source.seek(0)
+            return _copy_records(source, tmp, path.name)
+    except RecordingFileError as exc:
+        tmp.unlink(missing_ok=True)
+        raise RecordingFileError(f"{exc}; moved to {set_aside(path).name}") from None
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        if exc.errno in _NO_SPACE:  # filled up while copying: the source is intact
+            raise NoSpace from None
+        raise
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _nothing_to_keep(path: Path) -> None:
+    """A cut-off file with no complete message: a .part is removed (cut before its first
+    flush), a damaged .mcap set aside."""
+    if path.name.endswith(PART_SUFFIX):
+        path.unlink()
+        logger.warning("recordings: %s held no complete message; removed", path.name)
+    else:
+        logger.warning(
+            "recordings: %s held no complete message; moved to %s",
+            path.name,
+            set_aside(path).name,
+        )
+
+
+class _RecordCopy:
+    """Rewrites the complete records of a cut-off file, one by one, into a new writer."""
+
+    def __init__(self, writer: Writer) -> None:
+        self.writer = writer
+        self.header_seen = False
+        self.schema_ids: dict[int, int] = {}
+        self.channels: dict[int, tuple[int, str]] = {}
+        self.index = ThrowIndex()
+        self.start_meta: dict[str, str] = {}
+        self.messages, self.first_ns, self.last_ns = 0, None, 0
+
+    def take(self, record: object) -> bool:
+        """Copy one record; False at the end of the data (no header first, or the footer)."""
+        w = self.writer
+        if isinstance(record, Header):
+            w.start(profile=record.profile, library=record.library)
+            self.header_seen = True
+        elif not self.header_seen or isinstance(record, Footer):
+            return False
+        elif isinstance(record, Schema):
+            self.schema_ids[record.id] = w.register_schema(
+                record.name, record.encoding, record.data
+            )
+        elif isinstance(record, Channel):
+            new_id = w.register_channel(
+                record.topic,
+                record.message_encoding,
+                self.schema_ids.get(record.schema_id, 0),
+                dict(record.metadata),
+            )
+            self.channels[record.id] = (new_id, record.topic)
+        elif isinstance(record, Message):
+            self._message(record)
+        elif isinstance(record, Metadata):
+            self._metadata(record)
+        elif isinstance(record, Attachment):
+            w.add_attachment(
+                record.create_time, record.log_time, record.name, record.media_type, record.data
+            )
+        return True
+
+    def _message(self, record: Message) -> None:
+        if record.channel_id not in self.channels:
+            return
+        new_id, topic = self.channels[record.channel_id]
+        self.writer.add_message(
+            new_id, record.log_time, record.data, record.publish_time, record.sequence
+        )
+        self.messages += 1
+        t = record.log_time
+        self.first_ns = t if self.first_ns is None else min(self.first_ns, t)
+        self.last_ns = max(self.last_ns, t)
+        if topic == "/throw":  # a malformed event is kept, left out of the index
+            self.index.add_json(t / 1e9, record.data)
+
+    def _metadata(self, record: Metadata) -> None:
+        if record.name in REBUILT_METADATA:
+            return  # rewritten at the end from what was actually recovered
+        if record.name == METADATA_START:
+            self.start_meta = dict(record.metadata)
+        self.writer.add_metadata(record.name, dict(record.metadata))
+
+
 def _copy_records(source: IO[bytes], out_path: Path, recovered_from: str) -> tuple[int, int]:
     """Stream-read ``source`` into a new, finished MCAP file; returns (messages, last ns)."""
-    header_seen = False
     with open(out_path, "wb") as out:
-        writer = Writer(out, compression=CompressionType.ZSTD)
-        schema_ids: dict[int, int] = {}
-        channels: dict[int, tuple[int, str]] = {}
-        index = ThrowIndex()
-        start_meta: dict[str, str] = {}
-        messages, first_ns, last_ns = 0, None, 0
+        copy = _RecordCopy(Writer(out, compression=CompressionType.ZSTD))
         for record in iter_complete_records(source):
-            if isinstance(record, Header):
-                writer.start(profile=record.profile, library=record.library)
-                header_seen = True
-            elif not header_seen:
+            if not copy.take(record):
                 break
-            elif isinstance(record, Schema):
-                schema_ids[record.id] = writer.register_schema(
-                    record.name, record.encoding, record.data
-                )
-            elif isinstance(record, Channel):
-                new_id = writer.register_channel(
-                    record.topic,
-                    record.message_encoding,
-                    schema_ids.get(record.schema_id, 0),
-                    dict(record.metadata),
-                )
-                channels[record.id] = (new_id, record.topic)
-            elif isinstance(record, Message):
-                if record.channel_id not in channels:
-                    continue
-                new_id, topic = channels[record.channel_id]
-                writer.add_message(
-                    new_id, record.log_time, record.data, record.publish_time, record.sequence
-                )
-                messages += 1
-                first_ns = record.log_time if first_ns is None else min(first_ns, record.log_time)
-                last_ns = max(last_ns, record.log_time)
-                if topic == "/throw":  # a malformed event is kept, left out of the index
-                    index.add_json(record.log_time / 1e9, record.data)
-            elif isinstance(record, Metadata):
-                if record.name in REBUILT_METADATA:
-                    continue  # rewritten below from what was actually recovered
-                if record.name == METADATA_START:
-                    start_meta = dict(record.metadata)
-                writer.add_metadata(record.name, dict(record.metadata))
-            elif isinstance(record, Attachment):
-                writer.add_attachment(
-                    record.create_time, record.log_time, record.name, record.media_type, record.data
-                )
-            elif isinstance(record, Footer):
-                break
-        if not header_seen:
+        if not copy.header_seen:
             raise RecordingFileError(f"{recovered_from}: not an MCAP file (no header)")
-        duration = 0.0 if first_ns is None else (last_ns - first_ns) / 1e9
-        for name, data in recovered_run(index, start_meta, messages, duration, recovered_from):
-            writer.add_metadata(name, data)
-        writer.finish()
+        first = copy.first_ns
+        duration = 0.0 if first is None else (copy.last_ns - first) / 1e9
+        for name, data in recovered_run(
+            copy.index, copy.start_meta, copy.messages, duration, recovered_from
+        ):
+            copy.writer.add_metadata(name, data)
+        copy.writer.finish()
         out.flush()
         os.fsync(out.fileno())
-    return messages, last_ns
+    return copy.messages, copy.last_ns
