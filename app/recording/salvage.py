@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import os
 import struct
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
@@ -36,7 +37,7 @@ from mcap.records import (
     Schema,
     Statistics,
 )
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import StreamReader, breakup_chunk, get_chunk_data_stream
 
 from .errors import RecordingFileError
 from .layout import MCAP_MAGIC
@@ -87,12 +88,24 @@ class StrictReader:
         return data
 
 
+def _bounded(chunk: Chunk) -> Chunk:
+    if chunk.uncompressed_size > RECORD_LIMIT:
+        raise ValueError(f"chunk claims {chunk.uncompressed_size} bytes uncompressed")
+    return chunk
+
+
+def check_chunk(chunk: Chunk) -> None:
+    """Raise one of ``CORRUPT`` unless the chunk decompresses (by mcap) to the size its
+    header gives and matches its CRC."""
+    _, size = get_chunk_data_stream(_bounded(chunk), validate_crc=True)
+    if size != chunk.uncompressed_size:
+        raise ValueError(f"chunk is {size} bytes, its header says {chunk.uncompressed_size}")
+
+
 def open_chunk(chunk: Chunk) -> list[Any]:
     """The schemas, channels and messages of one chunk, decompressed and CRC-checked by
     mcap; one of ``CORRUPT`` when it is damaged."""
-    if chunk.uncompressed_size > RECORD_LIMIT:
-        raise ValueError(f"chunk claims {chunk.uncompressed_size} bytes uncompressed")
-    return breakup_chunk(chunk, validate_crc=True)
+    return breakup_chunk(_bounded(chunk), validate_crc=True)
 
 
 class _Salvage:
@@ -112,7 +125,7 @@ class _Salvage:
         self.chunks: list[ChunkIndex] = []
         self.metadata_indexes: list[MetadataIndex] = []
         self.attachment_indexes: list[AttachmentIndex] = []
-        self._pending: tuple[ChunkIndex, set[int]] | None = None  # last chunk, its channels
+        self._pending: _PendingChunk | None = None
 
     def take(self, record: Any, start: int, end: int) -> None:
         """One complete record at ``start``..``end`` of the source; raises ``_Stop``."""
@@ -150,19 +163,69 @@ class _Salvage:
         self.data_end = end
 
     def _message_index(self, record: MessageIndex, start: int, end: int) -> None:
-        if self._pending is None:
+        pending = self._pending
+        if pending is None:
             raise _Stop("a message index after no chunk")
-        chunk = self._pending[0]
-        chunk.message_index_offsets[record.channel_id] = start
-        chunk.message_index_length += end - start
+        pending.index.message_index_offsets[record.channel_id] = start
+        pending.index.message_index_length += end - start
+        pending.indexed[record.channel_id] = len(record.records)
         self.data_end = end
 
     def _chunk(self, chunk: Chunk, start: int, end: int) -> None:
-        """Open the chunk (mcap checks its CRC) and take in what it holds, all or nothing."""
+        """Check the chunk (mcap decompresses it and checks its CRC); what it holds is
+        taken in once its message indexes have been read (``close_chunk``)."""
         try:
-            records = open_chunk(chunk)
+            check_chunk(chunk)
         except CORRUPT as exc:
             raise _Stop(f"chunk at {start}: {exc}") from None
+        index = ChunkIndex(
+            message_start_time=chunk.message_start_time,
+            message_end_time=chunk.message_end_time,
+            chunk_start_offset=start,
+            chunk_length=end - start,
+            message_index_offsets={},
+            message_index_length=0,
+            compression=chunk.compression,
+            compressed_size=len(chunk.data),
+            uncompressed_size=chunk.uncompressed_size,
+        )
+        self.chunks.append(index)
+        self._pending = _PendingChunk(chunk, index)
+
+    def close_chunk(self, at_end: bool) -> None:
+        """Take in the last chunk. Followed by a complete record, its message indexes are
+        all there (the writer writes them together): they give the message counts, unless
+        the chunk must be opened anyway (no indexes, a channel not seen yet, ``/throw``
+        events for the index). At the end of the copy the chunk is opened, and indexes cut
+        off are left out (readers then scan the chunk)."""
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return
+        indexed = pending.indexed
+        if (
+            not at_end
+            and indexed
+            and not (indexed.keys() - self.channels.keys() or indexed.keys() & self.throw_channels)
+        ):
+            self._add_counts(indexed)
+            return
+        try:
+            in_chunk = self._open(pending)
+        except CORRUPT as exc:  # records that do not parse inside a chunk that decompressed
+            self.chunks.remove(pending.index)
+            self.data_end = pending.index.chunk_start_offset
+            if at_end:
+                return
+            raise _Stop(f"chunk at {self.data_end}: {exc}") from None
+        if set(indexed) != in_chunk:
+            pending.index.message_index_offsets.clear()
+            pending.index.message_index_length = 0
+            if at_end:
+                self.data_end = pending.index.chunk_start_offset + pending.index.chunk_length
+
+    def _open(self, pending: _PendingChunk) -> set[int]:
+        """Take in what the chunk holds, all or nothing; returns its channels with messages."""
+        records = open_chunk(pending.chunk)  # checked already: it opens
         schemas = {r.id: r for r in records if isinstance(r, Schema)}
         channels = {r.id: r for r in records if isinstance(r, Channel)}
         throw_channels = self.throw_channels | {
@@ -177,34 +240,29 @@ class _Salvage:
         self.schemas.update(schemas)
         self.channels.update(channels)
         self.throw_channels = throw_channels
+        self._add_counts(counts)
+        return set(counts)
+
+    def _add_counts(self, counts: dict[int, int]) -> None:
         for channel_id, count in counts.items():
             self.counts[channel_id] = self.counts.get(channel_id, 0) + count
-        index = ChunkIndex(
-            message_start_time=chunk.message_start_time,
-            message_end_time=chunk.message_end_time,
-            chunk_start_offset=start,
-            chunk_length=end - start,
-            message_index_offsets={},
-            message_index_length=0,
-            compression=chunk.compression,
-            compressed_size=len(chunk.data),
-            uncompressed_size=chunk.uncompressed_size,
-        )
-        self.chunks.append(index)
-        self._pending = (index, set(counts))
 
-    def close_chunk(self, at_end: bool) -> None:
-        """The last chunk's message indexes are complete, or it has none (readers then scan
-        the chunk); at the end, cut-off indexes are left out of the copy."""
-        if self._pending is None:
-            return
-        chunk, channels_in_chunk = self._pending
-        self._pending = None
-        if set(chunk.message_index_offsets) != channels_in_chunk:
-            chunk.message_index_offsets.clear()
-            chunk.message_index_length = 0
-            if at_end:
-                self.data_end = chunk.chunk_start_offset + chunk.chunk_length
+    def check_summary(self) -> None:
+        """Every channel with messages, and every schema a channel names, has its record
+        (else ``NotChunked``: the record-by-record copy re-registers them)."""
+        missing = self.counts.keys() - self.channels.keys()
+        schemas = {c.schema_id for c in self.channels.values()} - {0} - self.schemas.keys()
+        if missing or schemas:
+            raise NotChunked("a channel or schema record is in no chunk read")
+
+
+@dataclass
+class _PendingChunk:
+    """The last chunk read, and the message counts of the indexes read after it."""
+
+    chunk: Chunk
+    index: ChunkIndex
+    indexed: dict[int, int] = field(default_factory=dict)
 
 
 def salvage_chunks(source: IO[bytes], out_path: Path, recovered_from: str) -> tuple[int, int]:
@@ -236,6 +294,7 @@ def salvage_chunks(source: IO[bytes], out_path: Path, recovered_from: str) -> tu
     scan.close_chunk(at_end=True)
     if not scan.header_seen:
         raise RecordingFileError(f"{recovered_from}: not an MCAP file (no header)")
+    scan.check_summary()
     return _write(source, out_path, scan, recovered_from)
 
 
