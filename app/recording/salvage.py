@@ -1,11 +1,14 @@
 """Rescue a cut-off chunked MCAP file without re-encoding it.
 
-mcap's own ``StreamReader`` walks the records (chunks emitted whole); each chunk is opened by
-mcap's ``breakup_chunk`` with its CRC checked. The complete records before the first
+mcap's own ``StreamReader`` walks the records (chunks emitted whole); mcap decompresses each
+chunk and checks its CRC (``get_chunk_data_stream``). The complete records before the first
 incomplete or corrupt one are copied verbatim — their offsets stay valid — and a new summary
 (schemas, channels, statistics, chunk, metadata and attachment indexes) and footer are
-written after them, so any MCAP reader can seek in the result. Files with messages outside
-chunks raise ``NotChunked``; ``recovery`` then rewrites them record by record.
+written after them, so any MCAP reader can seek in the result. A chunk's message counts come
+from its message indexes once a complete record follows them; mcap's ``breakup_chunk`` opens
+a chunk record by record only when it must (the first, one with a new channel or ``/throw``
+events, the last). Files with messages outside chunks raise ``NotChunked``; ``recovery``
+then rewrites them record by record.
 """
 
 from __future__ import annotations
