@@ -15,7 +15,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
 
-from app.recording import encoding, foxglove_scene, run_file, writer
+from app.recording import encoding as encoding_module
+from app.recording import foxglove_scene, run_file, writer
 from app.recording.channels import (
     DERIVED_CHANNELS,
     RECORDED_CHANNELS,
@@ -623,7 +624,7 @@ def test_paced_by_the_loop_the_writer_keeps_up_and_finishes_runs(tmp_path, monke
 
 
 def test_encode_json_takes_numpy_and_turns_non_finite_into_null():
-    data = encoding.encode_json(
+    data = encoding_module.encode_json(
         {
             "a": np.array([1.5, np.nan]),
             "b": np.float64(np.inf),
