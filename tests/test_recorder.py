@@ -510,7 +510,9 @@ def test_record_never_raises_and_the_writer_survives_any_input(tmp_path_factory,
     rec = make_recorder(folder, images=True)
     rec.start()
     try:
-        rec.begin_run({})
+        # anchored as the runtime anchors it: a fuzzed first time past the wall clock's now
+        # (1.8e9 s) would otherwise put the run's later, smaller times before the epoch
+        rec.begin_run({}, t_run=0.0)
         accepted = sum(bool(rec.record(c, t, p)) for c, t, p in messages)
         assert rec.record(*good)
         rec.end_run()
