@@ -286,8 +286,7 @@ class Twin:
                     next_throw = self.report.link_up_s + self.settle_s
                 self._follow_throw(now)
                 if self._throw_asked.is_set():
-                    self._throw_asked.clear()
-                    self._throw(now)
+                    self._throw(now)  # clears the request as the throw becomes current
                 elif self.report.throws < self.n_throws and now >= next_throw:
                     self._finish_throw("still in play at the next throw")
                     self._throw(now)
@@ -318,11 +317,12 @@ class Twin:
             self._sessions_seen += 1
 
     def _throw(self, now: float) -> None:
+        with self._lock:  # one step for POST /twin/throw: no moment with neither flag set
+            self._current = ThrowResult(t=now)
+            self._throw_asked.clear()
+        self.rig.take_hits()
         self.rig.throw()
         self.report.throws += 1
-        with self._lock:
-            self._current = ThrowResult(t=now)
-        self.rig.take_hits()
 
     def _follow_throw(self, now: float) -> None:
         cur = self._current
@@ -417,9 +417,10 @@ class Twin:
             return HTTPStatus.CONFLICT, {"detail": "the robot link is not up yet"}
         with self._lock:
             busy = self._current is not None or self._throw_asked.is_set()
+            if not busy:
+                self._throw_asked.set()
         if busy:
             return HTTPStatus.CONFLICT, {"detail": "a ball is in play"}
-        self._throw_asked.set()
         return HTTPStatus.OK, {"throw": self.report.throws + 1}
 
     def _route_status(self, method: str, body: bytes) -> tuple[int, dict]:
