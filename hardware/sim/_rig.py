@@ -70,7 +70,9 @@ class SimulatedRig:
         racket = np.eye(4)
         racket[:3, 3] = self.settings.work_zone.home_m
         world.advance_to(0.1, lambda _t: racket)
-        self.cameras.render(0.1, world.state)
+        # the arm's motion model and the path the world reads from it (their own kernels)
+        world.advance_to(0.2, SimKukaController(self.settings, np.random.default_rng(0)))
+        self.cameras.render(0.2, world.state)
 
     def start(self, rsi_address: tuple[str, int]) -> None:
         """Switch RSI on towards the PC at ``rsi_address``, start the cameras and the world."""
