@@ -259,6 +259,8 @@ class Runtime:
                 images.append(img)
             pipeline = StereoPipeline(self.loop.rig, rig, self.settings.ball.radius_m)
             pipeline.process(*images)
+            for img in images:  # cameras hand over read-only buffers: numba's other type
+                img.flags.writeable = False
             pipeline.process(*images, hint_world=ball)
 
     def stop(self) -> None:

@@ -181,7 +181,7 @@ def inverse(T_base_flange: FloatArray, q4_hint: float = 0.0) -> FloatArray:
     ``q4_hint`` fixes A4 at the wrist singularity (q5 = 0), where only A4 + A6 is defined.
     """
     out = np.empty((8, 6))
-    k = _inverse_kernel(np.ascontiguousarray(T_base_flange, dtype=np.float64), q4_hint, out)
+    k = _inverse_kernel(np.array(T_base_flange, dtype=np.float64), q4_hint, out)
     return out[:k].copy()
 
 
@@ -190,11 +190,11 @@ def nearest_inverse(
 ) -> FloatArray | None:
     """The limit-respecting solution (6,) nearest ``q_ref`` (A4/A6 may use their > 360° range),
     or None when the pose is out of reach or every solution violates a limit."""
-    q_ref = np.ascontiguousarray(q_ref, dtype=np.float64)
+    # copies (6 and 16 numbers): a read-only argument (a frozen state's) would otherwise
+    # compile the kernels once more, mid-run, for numba's read-only array type
+    q_ref = np.array(q_ref, dtype=np.float64)
     sols = np.empty((8, 6))
-    k = _inverse_kernel(
-        np.ascontiguousarray(T_base_flange, dtype=np.float64), float(q_ref[3]), sols
-    )
+    k = _inverse_kernel(np.array(T_base_flange, dtype=np.float64), float(q_ref[3]), sols)
     out = np.empty(6)
     lo, hi = _limits(float(margin_rad))
     if not _nearest_kernel(sols, k, q_ref, lo, hi, out):
@@ -295,9 +295,9 @@ def racket_joints(
     out = np.empty(6)
     lo, hi = _limits(float(margin_rad))
     ok = _racket_joints_kernel(
-        np.ascontiguousarray(pose, dtype=np.float64),
+        np.array(pose, dtype=np.float64),  # writable copies: one compiled signature
         _racket_flange(float(tool_offset_m)),
-        np.ascontiguousarray(q_ref, dtype=np.float64),
+        np.array(q_ref, dtype=np.float64),
         lo,
         hi,
         out,
