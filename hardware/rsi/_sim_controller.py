@@ -513,6 +513,8 @@ class SimKukaController:
                 with self._lock:
                     self._halt(f"controller fault: {type(exc).__name__}: {exc}")
                 data = None
+            if data is not None and self.session != session:
+                data = None  # restarted meanwhile: the new session sends from its fresh port
             if data is not None:
                 udp.send(data, address)
                 sent = clock()
