@@ -35,7 +35,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -246,22 +245,9 @@ class Runtime:
         if self.sim is not None:
             self.sim.warm_up()
         rig = self.settings.camera_rig
-        if rig.source != "none":  # a drawn ball above home: detection, undistortion,
-            # triangulation and the size check all run (a blank image would skip them)
+        if rig.source != "none":
             ball = np.array(self.settings.work_zone.home_m) + [0.0, 0.0, 0.3]
-            images = []
-            for cam in self.loop.rig.cameras:
-                img = np.full((rig.height, rig.width), rig.background_dn, dtype=np.uint8)
-                u, v, z = cam.project_one(ball)
-                if z > 0.0:
-                    r_px = max(2, round(cam.K[0, 0] * self.settings.ball.radius_m / z))
-                    cv2.circle(img, (round(u), round(v)), r_px, 255, -1)
-                images.append(img)
-            pipeline = StereoPipeline(self.loop.rig, rig, self.settings.ball.radius_m)
-            pipeline.process(*images)
-            for img in images:  # cameras hand over read-only buffers: numba's other type
-                img.flags.writeable = False
-            pipeline.process(*images, hint_world=ball)
+            StereoPipeline(self.loop.rig, rig, self.settings.ball.radius_m).warm_up(ball)
 
     def stop(self) -> None:
         """Disarm, stop the loop and every device, join them, close the sockets."""

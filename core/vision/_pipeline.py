@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import numpy.typing as npt
 
@@ -52,6 +53,27 @@ class StereoPipeline:
         self.ball_radius_m = ball_radius_m
         self.triangulator = Triangulator(rig)
         self._last_px: tuple[FloatArray, FloatArray] | None = None
+        self._blank = (settings.height, settings.width, settings.background_dn)
+
+    def warm_up(self, p_world: FloatArray) -> None:
+        """Process a ball drawn at ``p_world`` (3,), so every compiled kernel of detection,
+        undistortion, triangulation and the size check is loaded (a blank image skips
+        them), for writable and read-only images (cameras hand over read-only buffers:
+        another compiled type). Forgets the detection afterwards."""
+        h, w, background = self._blank
+        images = []
+        for cam in self.rig.cameras:
+            img = np.full((h, w), background, dtype=np.uint8)
+            u, v, z = cam.project_one(p_world)
+            if z > 0.0:
+                r_px = max(2, round(cam.K[0, 0] * self.ball_radius_m / z))
+                cv2.circle(img, (round(u), round(v)), r_px, 255, -1)
+            images.append(img)
+        self.process(*images)
+        for img in images:
+            img.flags.writeable = False
+        self.process(*images, hint_world=p_world)
+        self.reset()
 
     def reset(self) -> None:
         """Forget the last detection (a new throw)."""
