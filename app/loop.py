@@ -204,6 +204,7 @@ class ControlLoop:
         self.script: MoveScript | None = None
         self.move_log: list[float] = []  # times the set-point changed during the current move
         self.latency = LatencyStats()
+        self.frame_done = 0.0  # perf_counter when the last frame's set-point was out
         self.mode = Mode.DISARMED
         self.mode_reason = "start"
         self.mode_changes: list[ModeChange] = []
@@ -382,8 +383,8 @@ class ControlLoop:
             log.warning("frame at %.3f s: vision failed: %s", t, exc)
             m = None
         self.latency.add("vision", 1e3 * (time.perf_counter() - t0))
-        self._detections(t, m, roi=hint is not None)
         self._process(t, m, t0, t if now is None else now)
+        self._detections(t, m, roi=hint is not None)  # after the set-point: off its path
 
     def on_measurement(
         self, t: float, m: StereoMeasurement | None, now: float | None = None
@@ -391,8 +392,8 @@ class ControlLoop:
         """A frame triggered at ``t`` whose triangulation is already done (None: ball not
         seen), processed at ``now`` (default ``t``)."""
         t0 = time.perf_counter()
-        self._detections(t, m, roi=False)
         self._process(t, m, t0, t if now is None else now)
+        self._detections(t, m, roi=False)
 
     def tick(self, t: float) -> RacketSetpoint:
         """Compute, clamp and publish the set-point for ``t``; check the watchdog."""
@@ -472,6 +473,7 @@ class ControlLoop:
         if self.mode is Mode.ARMED:
             self.tick(now)  # the link check that moves an armed loop to waiting
         if not self.armed or self.mode is Mode.ARMED:
+            self.frame_done = time.perf_counter()
             return
         t1 = time.perf_counter()
         before = self.juggler.phase
@@ -492,12 +494,14 @@ class ControlLoop:
         self.latency.add("predict", 1e3 * (time.perf_counter() - t1))
         if result is not None:
             self.prediction = result
-        self._record_flight(t, m, result)
         if self.publish_on_frame:
             t2 = time.perf_counter()
             self.tick(now)
             self.latency.add("control", 1e3 * (time.perf_counter() - t2))
-        self.latency.add("frame", 1e3 * (time.perf_counter() - t0))
+        self.frame_done = time.perf_counter()
+        self.latency.add("frame", 1e3 * (self.frame_done - t0))
+        # recorded after the set-point is out: the frame's own messages wait, the robot not
+        self._record_flight(t, m, result)
 
     def _sync_phase(self, t: float) -> None:
         """Mirror the juggler's phase into the mode and record its events."""

@@ -770,13 +770,17 @@ class Runtime:
                         self.settings = self._pending_settings
                         self._pending_settings = None
                         loop.configure(self.settings, now)
-                    self._feed_robot(now)
                     if frame is not None:
                         self._frame_t = now
                         loop.latency.add("frame_age", 1e3 * (now - frame.t_trigger))
                         loop.on_frame(frame.t_trigger, frame.left, frame.right, now=now)
+                        # frame in hand → its set-point out; the frame's records come after
+                        self.metrics.loop_latency.add(max(0.0, loop.frame_done - t_read))
                         self.metrics.frame_age.add(max(0.0, now - frame.t_trigger))
-                        self.metrics.loop_latency.add(time.perf_counter() - t_read)
+                    # the link's cycles after the frame: the robot's pose waits, the set-point
+                    # not (its watchdog is fed every cycle while moving either way)
+                    self._feed_robot(now)
+                    if frame is not None:
                         if self._images:  # every Nth frame, copied and queued: never blocks
                             self.recorder.record_image("left", frame.t_trigger, frame.left)
                             self.recorder.record_image("right", frame.t_trigger, frame.right)

@@ -143,6 +143,8 @@ def find_blobs(
     if x1 - x0 < 3 or y1 - y0 < 3:
         return []
     view = image[y0:y1, x0:x1]
+    if int(view.max()) <= config.threshold_dn:
+        return []  # nothing above the threshold (the ball out of view): a third of the cost
     _, binary = cv2.threshold(view, config.threshold_dn, 255, cv2.THRESH_BINARY)
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     # weights start halfway to the threshold so the soft edge counts symmetrically
