@@ -120,28 +120,41 @@ def apply_params(settings: Settings, p: TunableParams) -> Settings:
 
 
 class LatencyStats:
-    """Per stage: the last value and the median of the last ``window`` values, ms."""
+    """Per stage: the last value and the median of the last ``window`` values, ms.
 
-    def __init__(self, window: int = 256) -> None:
+    The medians are for people (the dashboard, ``/api/metrics``): ``snapshot`` refreshes
+    them every ``refresh`` values added, not on every call. The loop takes a snapshot each
+    iteration, and sorting every window each time cost the loop thread as much CPU as the
+    frames themselves (py-spy: 28 % of its samples against 48 % in ``on_frame``)."""
+
+    def __init__(self, window: int = 256, refresh: int = 256) -> None:
         self._window = window
+        self._refresh = refresh
         self._values: dict[str, deque[float]] = {}
+        self._medians: dict[str, float] = {}
+        self._added = refresh  # the first snapshot computes them
 
     def add(self, stage: str, ms: float) -> None:
         q = self._values.get(stage)
         if q is None:
             q = self._values[stage] = deque(maxlen=self._window)
         q.append(ms)
+        self._added += 1
 
     def median(self, stage: str) -> float:
         q = self._values.get(stage)
         return float(np.median(q)) if q else 0.0
 
     def snapshot(self) -> dict[str, float]:
-        """``{stage: last_ms, stage + "_p50": median_ms}``."""
+        """``{stage: last_ms, stage + "_p50": median_ms}``; a median at most ``refresh``
+        values old."""
+        if self._added >= self._refresh:
+            self._medians = {stage: float(np.median(q)) for stage, q in self._values.items()}
+            self._added = 0
         out: dict[str, float] = {}
         for stage, q in self._values.items():
             out[stage] = q[-1]
-            out[stage + "_p50"] = float(np.median(q))
+            out[stage + "_p50"] = self._medians.get(stage, q[-1])
         return out
 
 

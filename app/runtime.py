@@ -72,6 +72,10 @@ HEALTH_PERIOD_S = 0.5  # link/camera health and the arming checks are recomputed
 IDLE_WAIT_S = 0.05  # longest wait for a frame before the loop checks its timers
 FRAME_FRESH_S = 0.5  # arming needs a paired frame this recent
 MOVE_TEST_HOLD_S = 0.6
+# the state snapshot (what the server, the 3D view and the telemetry read) is taken on every
+# frame, on a mode change, and otherwise at least this often: between frames the loop also
+# wakes on each RSI cycle, and a snapshot there would only repeat the last one
+SNAPSHOT_PERIOD_S = 1.0 / 30.0
 THROW_UNSEEN_S = 3.0  # a simulated throw not tracked this long is over: never seen
 TOUR_HOLD_S = 1.0  # the robot-to-camera tour stands this long at each pose ...
 TOUR_SETTLE_S = 0.4  # ... and looks at the ball after this long (the arm and ball settled)
@@ -184,6 +188,7 @@ class Runtime:
         self._moves: _MoveRecording | None = None
         self._estop_t: float | None = None
         self._state = SystemState(rig=settings.rig)
+        self._snapped: tuple[Mode, str] | None = None  # mode and reason of the last snapshot
         self._rsi = RsiHealth()
         self._cams = CameraHealth(source=settings.camera_rig.source)
         self._blockers: tuple[str, ...] = ("starting",)
@@ -327,6 +332,7 @@ class Runtime:
                 )
                 self.recorder.record("/params", now, msg.Params(params=self._params.model_dump()))
             start, joints = self._robot_setpoint()
+            self._foreign_before_motion()
             self.loop.arm(now, start, joints)
             self._publish_mode()
 
@@ -492,6 +498,7 @@ class Runtime:
             now = self.now()
             start, joints = self._move_start("home")
             script = home_script(start, self.loop.envelope.home, now, self._move_speed())
+            self._foreign_before_motion()
             self.loop.start_moves(now, script, start, joints)
             self._publish_mode()
 
@@ -567,6 +574,7 @@ class Runtime:
                 )  # fmt: skip
                 rec = _MoveRecording(script)
                 self._moves = rec
+                self._foreign_before_motion()
                 self.loop.start_moves(now, script, start, joints)
                 self._publish_mode()
             self._await_moves(rec, script.end_t - now + 10.0, len(poses), progress)
@@ -623,6 +631,7 @@ class Runtime:
             script = step_script(name, start, now, delta_z_m, steps, hold_s)
             rec = _MoveRecording(script)
             self._moves = rec
+            self._foreign_before_motion()
             self.loop.start_moves(now, script, start, joints)
             self._publish_mode()
         steps_done = None if progress is None else (lambda i: progress(i // 2))
@@ -684,6 +693,12 @@ class Runtime:
 
     def _foreign_count(self) -> int:
         return self.link.foreign_count
+
+    def _foreign_before_motion(self) -> None:
+        """Under the lock, as the robot starts to move: foreign datagrams counted while it
+        stood (e.g. a restarted controller's first ones, before the responder took its new
+        session) never met a moving robot, and the loop may not have looked since."""
+        self._foreign_seen = self._foreign_count()
 
     def _link_problem(self, now: float) -> str | None:
         """Why the robot link cannot carry a move now, or None."""
@@ -791,7 +806,13 @@ class Runtime:
                     else:
                         loop.tick(now)
                     self._check_devices(now)
-                    self._state = self._snapshot(now)
+                    if (
+                        frame is not None
+                        or self._snapped != (loop.mode, loop.mode_reason)
+                        or now - self._state.t >= SNAPSHOT_PERIOD_S
+                    ):
+                        self._state = self._snapshot(now)
+                        self._snapped = (loop.mode, loop.mode_reason)
                 if frame is not None and self.recorder is not None:
                     self.recorder.idle()  # its writer runs in the gap before the next frame
             except Exception:  # the loop survives anything; the error is logged and counted

@@ -267,6 +267,30 @@ def test_a_foreign_sender_faults_an_armed_move(commissioning):
     assert "foreign RSI sender" in rt.state().mode_reason
 
 
+def test_foreign_datagrams_while_standing_do_not_fault_the_move_that_follows(commissioning):
+    """A restarted controller's first datagrams can be foreign (the responder has not taken
+    its new session yet). Counted while the robot stood, they must not fault a move started
+    before the loop looked at the count again: here one is counted as the move is set up,
+    under the runtime's lock, where the loop cannot look."""
+    rt, robot = commissioning
+    assert _wait(lambda: rt.robot is not None)
+    rob = build_rob(1, np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(6), 0)
+    move_start = rt._move_start
+
+    def foreign_datagram_then(*args):
+        before = rt.link.foreign_count
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as spoofer:
+            spoofer.sendto(rob, rt.link.address)
+        assert _wait(lambda: rt.link.foreign_count > before)
+        return move_start(*args)
+
+    rt._move_start = foreign_datagram_then
+    rt.home()
+    time.sleep(0.2)  # several loop iterations, the robot moving home (it is there: briefly)
+    assert [c.mode for c in rt.loop.mode_changes if c.mode is Mode.FAULT] == []
+    assert rt.state().mode in (Mode.COMMISSIONING, Mode.DISARMED), rt.state().mode_reason
+
+
 def test_a_missing_camera_is_one_line_naming_the_setting():
     rt = Runtime(
         _real_settings(

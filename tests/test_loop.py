@@ -129,6 +129,18 @@ def test_latency_stats_median_and_last():
     assert st.snapshot() == {"x": 3.0, "x_p50": 2.0}
 
 
+def test_latency_medians_refresh_every_n_values_the_last_always():
+    st = LatencyStats(window=3, refresh=2)
+    for v in (1.0, 2.0, 3.0):
+        st.add("x", v)
+    assert st.snapshot() == {"x": 3.0, "x_p50": 2.0}
+    st.add("x", 9.0)  # window 2, 3, 9: the median waits for the second new value
+    assert st.snapshot() == {"x": 9.0, "x_p50": 2.0}
+    st.add("y", 4.0)  # the second value since: every median refreshed, the new stage too
+    assert st.snapshot() == {"x": 9.0, "x_p50": 3.0, "y": 4.0, "y_p50": 4.0}
+    assert st.median("x") == 3.0  # exact on demand
+
+
 class RecorderSpy:
     def __init__(self):
         self.messages = []
