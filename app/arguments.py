@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from core import Settings
+from core.settings import Settings
 
 from .config import load_settings, parse_assignments
 

@@ -25,8 +25,8 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from core import Settings
 from core.errors import JugglerError
+from core.settings import Settings
 
 TOKEN_BYTES = 24  # 32 URL-safe characters
 MIN_TOKEN_LENGTH = 16

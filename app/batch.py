@@ -23,11 +23,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from core import Settings, Throw
+from core.settings import Settings
+from core.throws import Throw
 from core.vision import StereoMeasurement
 from hardware.cameras import SimulatedCameraPair
-from hardware.rsi import InProcessTransport, RsiResponder, SimKukaController
-from hardware.sim import FaultPlan, SimWorld
+from hardware.rsi import InProcessTransport, RsiResponder
+from hardware.sim import FaultPlan, SimKukaController, SimWorld
 
 from .clock import VirtualClock
 from .loop import ControlLoop, Recorder

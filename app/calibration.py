@@ -28,9 +28,9 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from core import Settings, abc_to_matrix, look_at, make_transform, matrix_to_abc, rot_x, rot_y
 from core.errors import JugglerError
-from core.settings import CameraSettings
+from core.frames import abc_to_matrix, look_at, make_transform, matrix_to_abc, rot_x, rot_y
+from core.settings import CameraSettings, Settings
 from core.vision import (
     CalibrationError,
     DetectorConfig,

@@ -15,8 +15,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from core import Settings
 from core.errors import JugglerError
+from core.settings import Settings
 from hardware.cameras import CameraError, CameraPair, open_camera_pair
 from hardware.rsi import RsiResponder, RsiResponderProcess, open_responder
 from hardware.sim import SimulatedRig

@@ -25,11 +25,11 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from core import Settings
 from core.control import Juggler, MoveScript, Phase
 from core.events import THROW_EVENTS, EventKind, LossReason
 from core.prediction import ImpactPrediction, NoPrediction
 from core.safety import GapTracker, RacketSetpoint, SafetyEnvelope, Watchdog, derived_timeout
+from core.settings import Settings
 from core.vision import Blob, StereoMeasurement, StereoPipeline, StereoRig
 
 from .recording import channels as msg

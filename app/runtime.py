@@ -38,14 +38,17 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
-from core import Settings, Throw, abc_to_matrix
 from core.control import MoveScript, calibration_poses, home_script, step_script, tour_script
+from core.frames import abc_to_matrix
 from core.kinematics import analyse_strokes
 from core.prediction import ImpactPrediction
 from core.safety import RacketSetpoint
+from core.settings import Settings
+from core.throws import Throw
 from core.vision import StereoMeasurement, StereoPipeline
 from hardware.cameras import CameraError
-from hardware.rsi import HOLD_S, DeadTimeResult, RsiCycle, check_stroke, deadtime_result
+from hardware.rsi import RsiCycle
+from hardware.rsi.experiment import HOLD_S, DeadTimeResult, check_stroke, deadtime_result
 
 from .calibration import settings_with_calibration
 from .clock import WallClock

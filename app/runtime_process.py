@@ -32,8 +32,9 @@ from multiprocessing import shared_memory
 from multiprocessing.connection import Connection
 from typing import Any
 
-from core import Settings, Throw
 from core.errors import JugglerError
+from core.settings import Settings
+from core.throws import Throw
 
 from .calibration import settings_with_calibration
 from .devices import DeviceError
@@ -97,7 +98,7 @@ class _Snapshots:
 
 def _child(settings_json: str, conn: Connection, shm_name: str) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the runtime in order
-    from hardware.rsi._responder_child import raise_priority
+    from hardware.rsi import raise_priority
 
     from .runtime import Runtime
 

@@ -29,8 +29,10 @@ import viser
 
 from app.guard import HostPolicy, guarded_viser_server
 from app.state import SystemState, TransitionRefused, TunableParams
-from core import FlightModel, Settings, look_at, matrix_to_quat_wxyz, propagate
+from core.frames import look_at, matrix_to_quat_wxyz
+from core.physics import FlightModel, propagate
 from core.prediction import ImpactPrediction
+from core.settings import Settings
 
 log = logging.getLogger(__name__)
 

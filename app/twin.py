@@ -36,7 +36,7 @@ from typing import Any
 
 import tomli_w
 
-from core import Settings
+from core.settings import Settings
 from hardware.sim import MjpegCameraServer, SimulatedRig
 
 log = logging.getLogger(__name__)

@@ -4,7 +4,8 @@ import time
 import numpy as np
 import pytest
 
-from core import FlightModel, Settings
+from core.physics import FlightModel
+from core.settings import Settings
 
 
 @pytest.fixture

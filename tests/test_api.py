@@ -17,7 +17,8 @@ from app.api import StateOut, ThrowsFileError, parse_throws
 from app.auth import ApiToken
 from app.runtime import Runtime
 from app.server import create_app
-from core import Settings, Throw
+from core.settings import Settings
+from core.throws import Throw
 
 TOKEN = ApiToken("api-test-token-0123456789", "settings")
 AUTH = {"Authorization": f"Bearer {TOKEN.value}"}

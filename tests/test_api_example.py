@@ -16,7 +16,7 @@ import uvicorn
 from app.auth import ApiToken
 from app.runtime import Runtime
 from app.server import create_app
-from core import Settings
+from core.settings import Settings
 
 from .conftest import free_port
 

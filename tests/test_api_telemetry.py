@@ -16,7 +16,7 @@ from app.auth import ApiToken
 from app.runtime import Runtime
 from app.server import create_app
 from app.state import Mode, SystemState
-from core import Settings
+from core.settings import Settings
 
 TOKEN = ApiToken("telemetry-token-0123456789", "settings")
 

@@ -20,7 +20,7 @@ from app.auth import (
     validate_token,
 )
 from app.cli import main
-from core import Settings
+from core.settings import Settings
 
 
 def _settings(tmp_path, token: str | None = None) -> Settings:

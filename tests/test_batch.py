@@ -4,7 +4,7 @@ import pytest
 from app.batch import BatchSim
 from app.clock import VirtualClock
 from app.state import Mode
-from core import Settings
+from core.settings import Settings
 from hardware.sim import FaultPlan
 
 

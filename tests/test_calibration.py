@@ -12,7 +12,8 @@ import pytest
 
 from app import calibration as cal
 from app.cli import main
-from core import Settings, make_transform, rot_x, rot_z
+from core.frames import make_transform, rot_x, rot_z
+from core.settings import Settings
 from core.vision import CalibrationError, StereoRig, Triangulator, fit_rigid_transform
 
 PATTERN = (9, 6)

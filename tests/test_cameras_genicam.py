@@ -25,8 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core import Settings
-from core.settings import CameraRigSettings
+from core.settings import CameraRigSettings, Settings
 from hardware.cameras import CameraError, GenICamCameraPair, open_camera_pair
 from hardware.cameras._genicam import DeviceClock, FrameCounter, Grab, HarvestersBackend
 

@@ -3,7 +3,6 @@ import math
 import numpy as np
 import pytest
 
-from core import FlightModel, Settings, bc_to_normal, make_transform, propagate
 from core.control import (
     EventKind,
     ImpactPid,
@@ -16,7 +15,10 @@ from core.control import (
     reflection_bc,
     tilted_direction,
 )
+from core.frames import bc_to_normal, make_transform
+from core.physics import FlightModel, propagate
 from core.prediction import ImpactPrediction
+from core.settings import Settings
 from hardware.sim import SimWorld
 
 

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from app.commands import calibrate_deadtime
-from core import Settings
 from core.kinematics import analyse_step, summarise_steps
-from hardware.rsi import run_deadtime_batch
+from core.settings import Settings
+from hardware.rsi.experiment import run_deadtime_batch
 
 
 def _settings(cycle_ms: int) -> Settings:

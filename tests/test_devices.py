@@ -16,9 +16,10 @@ from app.config import SettingsError, load_settings
 from app.devices import DeviceError
 from app.runtime import Runtime
 from app.state import Mode, SimulatorOnly, TransitionRefused
-from core import Settings, Throw
 from core.control import Waypoint, home_script, step_script
 from core.safety import RacketSetpoint
+from core.settings import Settings
+from core.throws import Throw
 from hardware.cameras import (
     OpenCvCameraPair,
     SimulatedCameraPair,
@@ -26,8 +27,8 @@ from hardware.cameras import (
     embed_counter,
     read_counter,
 )
-from hardware.rsi import SimKukaController, build_rob
-from hardware.sim import MjpegCameraServer
+from hardware.rsi import build_rob
+from hardware.sim import MjpegCameraServer, SimKukaController
 
 
 def _wait(pred, timeout=5.0):

@@ -11,8 +11,9 @@ from app.cli import build_parser, main
 from app.evaluation.catch import CatchTask, catch_task, load_flights, place_flights
 from app.evaluation.cluster import ClusterError, Sweep, task_seed
 from app.evaluation.juggling import juggle_task, juggle_tasks
-from core import FlightModel, Settings
+from core.physics import FlightModel
 from core.prediction import states_at
+from core.settings import Settings
 
 MODEL = FlightModel.from_coefficients(0.49, 0.14)
 

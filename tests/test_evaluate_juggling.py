@@ -141,7 +141,7 @@ def test_endurance_with_faults_recovers_every_fault(tmp_path):
 
 def test_a_stopped_robot_gets_a_fresh_rig_and_the_totals_carry_over():
     from app.evaluation.juggling import JugglingBench
-    from core import Settings
+    from core.settings import Settings
     from hardware.sim import FaultPlan
 
     bench = JugglingBench(Settings(), 0, False, FaultPlan())
@@ -158,7 +158,8 @@ def test_a_ball_coming_to_rest_on_the_racket_ends_the_throw():
     import numpy as np
 
     from app.evaluation.juggling import JugglingBench
-    from core import Settings, Throw
+    from core.settings import Settings
+    from core.throws import Throw
     from hardware.sim import FaultPlan
 
     bench = JugglingBench(Settings(), 0, False, FaultPlan())

@@ -14,8 +14,10 @@ from app.evaluation.predictors import (
     recorded_flights,
     resample,
 )
-from core import FlightModel, Settings, find_impacts, sample_throw
+from core.physics import FlightModel, find_impacts
 from core.prediction import RecordedFlight, states_at
+from core.settings import Settings
+from core.throws import sample_throw
 
 PER_N_KEYS = {
     "pos_rse_mean",

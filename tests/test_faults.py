@@ -8,9 +8,9 @@ import pytest
 from pydantic import ValidationError
 
 from app.api.models import FaultIn
-from core import Settings
 from core.faults import BOUNDS, FAULT_SPEC_PATTERN, FaultPlan, FaultSpecError, parse_faults
-from hardware.rsi import SimKukaController
+from core.settings import Settings
+from hardware.sim import SimKukaController
 
 PATTERN = re.compile(FAULT_SPEC_PATTERN)
 DECIMALS = {"desync": 3}  # the pattern's precision per fault; 6 elsewhere

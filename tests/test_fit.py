@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from core import FlightModel, Settings, sample_throw
+from core.physics import FlightModel
 from core.prediction import (
     drag_coefficient_of,
     fit_flight,
@@ -15,6 +15,8 @@ from core.prediction import (
     measure_throw,
     student_t_mode,
 )
+from core.settings import Settings
+from core.throws import sample_throw
 
 
 @pytest.fixture(scope="module")

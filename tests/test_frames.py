@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from core import (
+from core.frames import (
     abc_to_matrix,
     bc_to_normal,
     look_at,

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from core import Settings, abc_to_matrix, make_transform
+from core.frames import abc_to_matrix, make_transform
 from core.kinematics import (
     HOME_JOINTS,
     JOINT_LOWER,
@@ -17,6 +17,7 @@ from core.kinematics import (
     racket_to_flange,
     within_limits,
 )
+from core.settings import Settings
 
 TOOL = Settings().robot.tool_offset_m
 

@@ -3,7 +3,7 @@ import pytest
 
 from app.loop import ControlLoop, LatencyStats, apply_params, params_from_settings
 from app.state import Mode, TransitionRefused
-from core import Settings
+from core.settings import Settings
 from core.vision import StereoMeasurement
 
 

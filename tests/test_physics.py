@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from core import (
+from core.physics import (
     FlightModel,
     ballistic_impact,
     ballistic_state,
@@ -12,8 +12,8 @@ from core import (
     mechanical_energy_per_mass,
     propagate,
     reference_impact,
-    sample_throw,
 )
+from core.throws import sample_throw
 
 
 def test_coefficients_match_spec(model):

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from core import FlightModel, Settings, find_impacts, sample_throw
+from core.physics import FlightModel, find_impacts
 from core.prediction import (
     ImpactPrediction,
     NoPrediction,
@@ -19,6 +19,8 @@ from core.prediction import (
     measure_throw,
     states_at,
 )
+from core.settings import Settings
+from core.throws import sample_throw
 
 KINDS = ["linear", "ukf"]
 

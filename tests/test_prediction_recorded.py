@@ -6,8 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from core import FlightModel, Settings, Throw
+from core.physics import FlightModel
 from core.prediction import RecordedFlight, RecordedFlightError, first_bounce, states_at
+from core.settings import Settings
+from core.throws import Throw
 from hardware.sim import SimWorld
 
 MODEL = FlightModel.from_coefficients(0.49, 0.14)

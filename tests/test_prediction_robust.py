@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from app.evaluation.predictors import Flight, evaluate_flight, learn_priors
-from core import FlightModel, Settings, find_impacts, sample_throw
+from core.physics import FlightModel, find_impacts
 from core.prediction import ImpactTruth, MeasuredThrow, fit_flight, states_at
+from core.settings import Settings
+from core.throws import sample_throw
 
 N_RANGE = range(5, 26)
 

@@ -28,8 +28,8 @@ from app.recording.layout import PART_SUFFIX
 from app.recording.run_metadata import METADATA_RUN, METADATA_START
 from app.recording.store import RecordingStore
 from app.recording.writer import Recorder
-from core import Settings, abc_to_matrix, quat_wxyz_to_matrix, xyzw_to_wxyz
-from core.settings import RecordingSettings
+from core.frames import abc_to_matrix, quat_wxyz_to_matrix, xyzw_to_wxyz
+from core.settings import RecordingSettings, Settings
 
 DT = 1.0 / 60.0
 

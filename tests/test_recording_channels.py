@@ -20,10 +20,9 @@ from app.recording.layout import PART_SUFFIX
 from app.recording.reader import load_recording, measurements_by_throw
 from app.recording.store import RecordingStore
 from app.recording.writer import Recorder
-from core import Settings
 from core.errors import JugglerError
 from core.events import THROW_EVENTS
-from core.settings import RecordingSettings
+from core.settings import RecordingSettings, Settings
 
 from .test_recorder import make_recorder, run_messages
 

@@ -12,9 +12,10 @@ from app.cli import main
 from app.evaluation.predictors import read_trajectory_csv
 from app.recording.channels import DERIVED_CHANNELS, RECORDED_CHANNELS
 from app.recording.writer import Recorder
-from core import FlightModel, Settings, sample_throw
+from core.physics import FlightModel
 from core.prediction import ImpactPrediction, bounce_prior, make_predictor, measure_throw
-from core.settings import RecordingSettings
+from core.settings import RecordingSettings, Settings
+from core.throws import sample_throw
 
 THROWS = 3
 RECORDED_AND_DERIVED = {**RECORDED_CHANNELS, **DERIVED_CHANNELS}

@@ -1,5 +1,5 @@
 from app.benchmarks import rsi as rsi_bench
-from core import Settings
+from core.settings import Settings
 
 
 def test_bench_measurement_runs_under_load_and_reports_every_figure():

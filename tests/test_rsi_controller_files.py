@@ -10,16 +10,12 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from core import Settings, matrix_to_abc
+from core.frames import matrix_to_abc
 from core.kinematics import R_FLANGE_RACKET
 from core.safety import SafetyEnvelope
-from hardware.rsi import (
-    InProcessTransport,
-    RsiResponder,
-    SimKukaController,
-    joints_to_kuka_deg,
-    parse_rob,
-)
+from core.settings import Settings
+from hardware.rsi import InProcessTransport, RsiResponder, joints_to_kuka_deg, parse_rob
+from hardware.sim import SimKukaController
 
 KUKA = importlib.resources.files("hardware.rsi") / "kuka"
 VARIANTS = [(gen, corr) for gen in ("krc4", "krc2") for corr in ("cartesian", "joint")]

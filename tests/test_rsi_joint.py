@@ -4,18 +4,18 @@ HOLDON, the element its configuration reads, the limits, the operator's jog home
 import numpy as np
 import pytest
 
-from core import Settings
 from core.kinematics import racket_pose
 from core.safety import RacketSetpoint, SafetyEnvelope
+from core.settings import Settings
 from hardware.rsi import (
     InProcessTransport,
     RsiResponder,
-    SimKukaController,
     build_sen,
     joints_to_kuka_deg,
     parse_rob,
     parse_sen,
 )
+from hardware.sim import SimKukaController
 
 HOME = np.array(Settings().work_zone.home_m)
 

@@ -10,15 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core import Settings
 from core.faults import FaultPlan
 from core.safety import RacketSetpoint
+from core.settings import Settings
 from hardware.rsi import (
     InProcessTransport,
     RsiCycle,
     RsiResponder,
     RsiResponderProcess,
-    SimKukaController,
     UdpTransport,
     build_rob,
     build_sen,
@@ -26,6 +25,7 @@ from hardware.rsi import (
     parse_sen,
     pose_to_mm_deg,
 )
+from hardware.sim import SimKukaController
 
 from .test_rsi_codec import SPEC_ROB
 
@@ -529,7 +529,7 @@ def test_open_responder_follows_the_setting():
 
 ORPHAN_CHILD = """
 import sys, time
-from core import Settings
+from core.settings import Settings
 from core.faults import FaultPlan
 from hardware.rsi import RsiResponderProcess
 

@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from core import Settings
+from core.settings import Settings
 from hardware.rsi import RsiResponder, RsiResponderProcess, build_rob, parse_sen
 
 HOME_POSE = np.array([0.5, 0.0, 0.45, 0.0, 0.0, 0.0])

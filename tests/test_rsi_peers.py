@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from core import Settings
 from core.safety import RacketSetpoint, SafetyEnvelope
+from core.settings import Settings
 from hardware.rsi import RsiResponder, RsiResponderProcess, UdpTransport
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -13,7 +13,8 @@ from app.recording.channels import SCHEMAS
 from app.recording.store import RecordingStore
 from app.runtime import Runtime
 from app.state import Mode, SystemState, TransitionRefused
-from core import Settings, Throw
+from core.settings import Settings
+from core.throws import Throw
 from hardware.sim import FaultSpecError
 
 

@@ -4,8 +4,9 @@ import re
 import numpy as np
 import pytest
 
-from core import Settings, bc_to_normal
+from core.frames import bc_to_normal
 from core.safety import RacketSetpoint, SafetyEnvelope, Watchdog
+from core.settings import Settings
 
 S = Settings()
 

@@ -18,8 +18,10 @@ from app.scene import (
     uncertainty_ellipse,
 )
 from app.state import Mode, SystemState, TransitionRefused
-from core import FlightModel, Settings, find_impacts, make_transform, rot_x
+from core.frames import make_transform, rot_x
+from core.physics import FlightModel, find_impacts
 from core.prediction import ImpactPrediction
+from core.settings import Settings
 
 from .conftest import free_port, port_is_free
 

@@ -20,7 +20,7 @@ from app.auth import ApiToken
 from app.recording.store import RecordingStore
 from app.runtime import Runtime
 from app.server import create_app
-from core import Settings
+from core.settings import Settings
 
 TOKEN = ApiToken("files-test-token-0123456789", "settings")
 AUTH = {"Authorization": f"Bearer {TOKEN.value}"}

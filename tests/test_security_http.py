@@ -19,7 +19,7 @@ from app.auth import ApiToken
 from app.cli import main
 from app.runtime import Runtime
 from app.server import create_app
-from core import Settings
+from core.settings import Settings
 
 from .conftest import free_port, make_ready
 

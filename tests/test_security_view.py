@@ -15,7 +15,7 @@ import pytest
 
 from app.scene import Scene3D
 from app.state import Mode, SystemState, TransitionRefused
-from core import Settings
+from core.settings import Settings
 from tests.attacks import ViserClient, viser_handshake
 
 from .conftest import free_port, port_is_free

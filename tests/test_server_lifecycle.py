@@ -14,7 +14,7 @@ from websockets.sync.client import connect
 from app.auth import ApiToken
 from app.runtime import Runtime
 from app.server import create_app
-from core import Settings
+from core.settings import Settings
 
 from .conftest import free_port, port_is_free
 

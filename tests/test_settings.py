@@ -1,7 +1,7 @@
 import pytest
 
 from app.config import SettingsError, load_settings, parse_assignments
-from core import Settings
+from core.settings import Settings
 
 
 def test_defaults_are_the_simulated_rig():

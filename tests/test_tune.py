@@ -8,7 +8,7 @@ import pytest
 from app.cli import build_parser, main
 from app.config import load_settings
 from app.evaluation.tuning import tunables, with_values
-from core import Settings
+from core.settings import Settings
 
 
 def test_tiny_study_writes_loadable_settings_and_resumes(tmp_path):

@@ -6,7 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from core import FlightModel, Settings, propagate, sample_throw
+from core.physics import FlightModel, propagate
+from core.settings import Settings
+from core.throws import sample_throw
 from core.vision import (
     DetectorConfig,
     PinholeCamera,

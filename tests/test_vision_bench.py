@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from app.benchmarks import vision
-from core import Settings
+from core.settings import Settings
 
 KEYS = {
     "detect_full_us_median",

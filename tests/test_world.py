@@ -1,8 +1,10 @@
 import numpy as np
 import pytest
 
-from core import Settings, Throw, make_transform
 from core.control import SHELL_INERTIA, apply_contact
+from core.frames import make_transform
+from core.settings import Settings
+from core.throws import Throw
 from hardware.sim import SimWorld
 
 R = 0.020
@@ -116,7 +118,7 @@ def test_tilted_still_racket_reflects_by_the_mirror_law():
 def test_the_arms_recorded_path_brackets_any_interval_and_matches_its_poses():
     """The world reads the racket from the simulated controller's motion ring: samples in
     time order covering [t0, t1], on the arm's actual poses, older stretches kept ~4 s."""
-    from hardware.rsi import SimKukaController
+    from hardware.sim import SimKukaController
 
     s = Settings()
     ctrl = SimKukaController(s, np.random.default_rng(4))
@@ -144,8 +146,7 @@ def test_the_arms_recorded_path_brackets_any_interval_and_matches_its_poses():
 
 def test_a_pose_function_and_the_arms_path_give_the_same_ball():
     """SampledTrack (any pose function) and the controller's own path agree for a still arm."""
-    from hardware.rsi import SimKukaController
-    from hardware.sim import SampledTrack
+    from hardware.sim import SampledTrack, SimKukaController
 
     s = Settings()
     worlds = []

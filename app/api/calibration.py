@@ -45,8 +45,8 @@ from app.calibration import (
 )
 from app.guard import BODY_LIMIT_KEY
 from app.state import TransitionRefused
-from core import Settings
 from core.errors import JugglerError
+from core.settings import Settings
 
 from .control import REFUSED, UNAUTHORIZED
 from .models import (

@@ -20,7 +20,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
 from app.auth import require_json
 from app.state import SystemState, TransitionRefused, TunableParams
-from core import Throw
+from core.throws import Throw
 
 from .models import (
     AutoThrowIn,

@@ -24,7 +24,6 @@ from pydantic import (
 )
 
 from app.state import Mode, SystemState, TunableParams
-from core import Throw
 from core.errors import JugglerError
 from core.faults import (
     FAULT_SPEC_PATTERN,
@@ -34,6 +33,7 @@ from core.faults import (
     parse_faults,
 )
 from core.prediction import ImpactPrediction
+from core.throws import Throw
 
 # A thrown ball's release state, bounded on every axis (so every bound is in the schema):
 # a human stands within a few metres of the work zone (the default throws come from 2-3.5 m

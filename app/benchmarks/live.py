@@ -23,7 +23,7 @@ from typing import Any
 
 import tomli_w
 
-from core import Settings
+from core.settings import Settings
 
 TOKEN = "bench-live-token-0123456789abcdef"
 HTTP_RATE_HZ = 100.0

@@ -7,7 +7,9 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from core import FlightModel, Settings, find_impacts, reference_impact, sample_throw
+from core.physics import FlightModel, find_impacts, reference_impact
+from core.settings import Settings
+from core.throws import sample_throw
 
 REFERENCE_RTOL = 1e-12
 SCIPY_TIMING = {"method": "DOP853", "rtol": 1e-8, "atol": 1e-10}

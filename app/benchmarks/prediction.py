@@ -11,7 +11,7 @@ import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from tqdm import tqdm
 
-from core import FlightModel, Settings, derivative, reference_impact, sample_throw
+from core.physics import FlightModel, derivative, reference_impact
 from core.prediction import (
     ImpactPrediction,
     MeasuredThrow,
@@ -22,6 +22,8 @@ from core.prediction import (
 )
 from core.prediction._common import white_accel_q
 from core.prediction._ukf import SPIN_PROCESS_STD
+from core.settings import Settings
+from core.throws import sample_throw
 
 IMPACT_RTOL = 1e-10
 

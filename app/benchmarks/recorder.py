@@ -18,7 +18,7 @@ from app.recording.layout import PART_SUFFIX
 from app.recording.store import RecordingStore
 from app.recording.writer import Recorder
 from app.state import Mode
-from core import Settings
+from core.settings import Settings
 
 FRAME_HZ = 60.0
 POOL = 2000  # frames in the real recording that the generated file repeats

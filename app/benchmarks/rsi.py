@@ -32,7 +32,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from core import Settings
+from core.settings import Settings
 
 MALFORMED = [
     b"",
@@ -56,8 +56,8 @@ def _controller_process(
 ) -> None:
     import socket
 
-    from hardware.rsi import SimKukaController, build_rob
-    from hardware.rsi._responder_child import raise_priority
+    from hardware.rsi import build_rob, raise_priority
+    from hardware.sim import SimKukaController
 
     # a real controller runs on a real-time OS: give the simulated one the same chance
     scheduling = raise_priority(20)
@@ -187,7 +187,8 @@ class _Load:
     def _prediction(self) -> None:
         from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-        from core import FlightModel, find_impacts, propagate, sample_throw
+        from core.physics import FlightModel, find_impacts, propagate
+        from core.throws import sample_throw
 
         s = self.settings
         model = FlightModel.from_settings(s.ball, s.air)

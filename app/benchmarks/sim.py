@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 
 from app.batch import BatchSim
-from core import Settings
+from core.settings import Settings
 
 
 def _juggle_for(settings: Settings, sim_s: float, rendered: bool, seed: int) -> dict:

@@ -15,7 +15,9 @@ import time
 import numpy as np
 from tqdm import tqdm
 
-from core import FlightModel, Settings, propagate, sample_throw
+from core.physics import FlightModel, propagate
+from core.settings import Settings
+from core.throws import sample_throw
 from core.vision import DetectorConfig, StereoPipeline, detect_ball
 from hardware.cameras import SimulatedCameraPair
 

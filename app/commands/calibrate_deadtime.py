@@ -52,14 +52,9 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from app.arguments import settings_from_args
-    from hardware.rsi import (
-        RsiResponder,
-        RsiResponderProcess,
-        SimKukaController,
-        UdpTransport,
-        run_deadtime_batch,
-        run_deadtime_live,
-    )
+    from hardware.rsi import RsiResponder, RsiResponderProcess, UdpTransport
+    from hardware.rsi.experiment import run_deadtime_batch, run_deadtime_live
+    from hardware.sim import SimKukaController
 
     settings = settings_from_args(args, {"robot.rsi.cycle_ms": args.cycle_ms})
     if args.steps < 1 or args.steps > 1000:

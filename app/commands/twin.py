@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     # KR C4 runs on its own real-time OS)
     sys.setswitchinterval(5e-4)
     if args.realtime:  # before any thread starts: they inherit it
-        from hardware.rsi._responder_child import raise_priority
+        from hardware.rsi import raise_priority
 
         scheduling = raise_priority(args.realtime)
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []

@@ -30,8 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from core import FlightModel, Settings
+from core.physics import FlightModel
 from core.prediction import RecordedFlight, RecordedFlightError, fit_flight
+from core.settings import Settings
 from hardware.sim import FaultPlan, racket_face_at
 
 from .cluster import ClusterError, Sweep, cluster_error, task_seed

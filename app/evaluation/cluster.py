@@ -67,8 +67,9 @@ def warm_kernels() -> None:
     """Load (or compile, on a fresh checkout) every numba kernel a task uses: a short
     closed-loop throw in the batch simulation, both predictors, a batch fit."""
     from app.batch import BatchSim
-    from core import FlightModel, Settings
+    from core.physics import FlightModel
     from core.prediction import fit_flight, make_predictor
+    from core.settings import Settings
 
     settings = Settings()
     sim = BatchSim(settings, seed=0)

@@ -25,9 +25,11 @@ from tqdm import tqdm
 
 from app.api.models import ThrowsFileError, parse_throws
 from app.batch import BatchSim
-from core import FlightModel, Settings, Throw, find_impacts, sample_throw
 from core.control import Stroke
+from core.physics import FlightModel, find_impacts
 from core.prediction import RecordedFlight
+from core.settings import Settings
+from core.throws import Throw, sample_throw
 from hardware.sim import FaultPlan, FaultSpecError, RacketHit, parse_faults
 
 from .cluster import ClusterError, Sweep, cluster_error, task_seed

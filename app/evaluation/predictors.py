@@ -27,8 +27,8 @@ import numpy.typing as npt
 from scipy import stats
 from tqdm import tqdm
 
-from core import FlightModel, Settings, sample_throw
 from core.errors import JugglerError
+from core.physics import FlightModel
 from core.prediction import (
     FlightFit,
     ImpactPrediction,
@@ -48,6 +48,8 @@ from core.prediction import (
     measure_throw,
     student_t_mode,
 )
+from core.settings import Settings
+from core.throws import sample_throw
 
 from .cluster import Sweep
 

@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from core import THROWER_STYLES, Settings
+from core.settings import Settings
+from core.throws import THROWER_STYLES
 from hardware.sim import FaultPlan
 
 from .cluster import Sweep

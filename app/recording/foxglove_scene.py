@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from core import abc_to_matrix, matrix_to_quat_wxyz, wxyz_to_xyzw
 from core.events import EventKind
+from core.frames import abc_to_matrix, matrix_to_quat_wxyz, wxyz_to_xyzw
 from core.settings import Settings
 
 from .encoding import stamp

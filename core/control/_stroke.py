@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from .._frames import bc_to_normal
-from .._physics import FlightModel
+from ..frames import bc_to_normal
+from ..physics import FlightModel
 from ..prediction import ImpactPrediction
 from ..settings import Settings
 from ._contact import apply_contact

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from .._physics import FlightModel
+from ..physics import FlightModel
 from ..settings import Settings
 from ._linear import LinearPredictor
 from ._priors import default_prior

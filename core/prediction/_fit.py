@@ -11,7 +11,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import optimize, stats
 
-from .._physics import FlightModel, find_impacts
+from ..physics import FlightModel, find_impacts
 from ..settings import AirSettings, BallSettings
 from ._kernels import states_at
 from ._types import Prior

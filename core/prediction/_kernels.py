@@ -8,7 +8,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from .._physics import FlightModel, _impact_many, _rk4_step
+from ..physics import FlightModel, _impact_many, _rk4_step
 
 FloatArray = npt.NDArray[np.float64]
 

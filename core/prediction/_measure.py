@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from .._physics import FlightModel, find_impacts
-from .._throws import Throw
+from ..physics import FlightModel, find_impacts
+from ..throws import Throw
 from ._kernels import states_at
 
 FloatArray = npt.NDArray[np.float64]

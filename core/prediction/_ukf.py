@@ -16,7 +16,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from .._physics import FlightModel, _propagate_many
+from ..physics import FlightModel, _propagate_many
 from ._common import (
     GATE_AFTER,
     JITTER,

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from .._frames import bc_to_normal
+from ..frames import bc_to_normal
 from ..kinematics import HOME_JOINTS, racket_joints
 from ..settings import Settings
 from ._setpoint import FloatArray, RacketSetpoint

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from .._frames import bc_to_normal, normal_to_bc
+from ..frames import bc_to_normal, normal_to_bc
 
 FloatArray = npt.NDArray[np.float64]
 

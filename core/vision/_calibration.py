@@ -13,8 +13,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from .._frames import invert_transform, make_transform
 from ..errors import JugglerError
+from ..frames import invert_transform, make_transform
 from ._camera import PinholeCamera, StereoRig
 from ._triangulate import Triangulator
 

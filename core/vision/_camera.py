@@ -21,7 +21,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from .._frames import invert_transform, look_at
+from ..frames import invert_transform, look_at
 from ..settings import CameraRigSettings, CameraSettings
 
 FloatArray = npt.NDArray[np.float64]

@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from core import Settings
+from core.settings import Settings
 
 from ._frame import CameraError, CameraPair
 from ._simulated import BallAt, SimulatedCameraPair

@@ -15,7 +15,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from core import look_at, rot_x, rot_y
+from core.frames import look_at, rot_x, rot_y
 from core.vision import PinholeCamera, camera_to_pixel, undistort_point
 
 FloatArray = npt.NDArray[np.float64]

@@ -18,8 +18,7 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-from core import Settings
-from core.settings import CameraRigSettings
+from core.settings import CameraRigSettings, Settings
 from core.vision import StereoRig
 
 from ._frame import CameraImage, CameraPairStats, StereoFrame

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from core.errors import JugglerError
+
 FloatArray = npt.NDArray[np.float64]
 
 MAX_DATAGRAM_BYTES = 8192
@@ -37,11 +39,8 @@ KUKA_AXIS_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, 1.0, -1.0])
 """KUKA axis value = sign · DH joint angle (A1, A4, A6 turn mathematically negative)."""
 
 
-class RsiProtocolError(ValueError):
-    """A datagram that is not a usable RSI message; the message says what is wrong.
-
-    Outside the ``JugglerError`` root on purpose: the responder process imports this module
-    and must not import ``core`` (numba, pydantic: 1.2 s instead of 0.36 s from cold)."""
+class RsiProtocolError(JugglerError, ValueError):
+    """A datagram that is not a usable RSI message; the message says what is wrong."""
 
 
 @dataclass(frozen=True)

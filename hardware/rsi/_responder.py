@@ -49,8 +49,8 @@ from ._session import CURRENT, FOREIGN, NEW, CycleMeter, SessionGate
 from ._transport import Address, InProcessTransport, UdpTransport
 
 if TYPE_CHECKING:
-    from core import Settings
     from core.safety import RacketSetpoint
+    from core.settings import Settings
 
 log = logging.getLogger(__name__)
 

@@ -1,9 +1,10 @@
 """The responder process's main: ``python -m hardware.rsi._responder_child LINK SHM PRIORITY PID``.
 
-Started by ``RsiResponderProcess`` from a bare interpreter: it asks for its real-time
-priority first, then imports numpy, the codec and the responder — not the settings, the
-kinematics or numba — so it is ready within a fraction of a second even on a loaded machine
-(at normal priority it waits behind the load: 0.8 s for numpy alone, measured). Then it
+Started by ``RsiResponderProcess`` from a bare interpreter, which its parent moves to its
+real-time priority at once (it asks again itself, the fallback): at normal priority its
+start waits behind the load (0.8 s for numpy alone, measured). It imports ``hardware.rsi``
+only — numpy, the codec and the responder, not the settings, the kinematics or numba
+(``tests/test_rsi_light.py``) — so it is ready within a fraction of a second. Then it
 waits on LINK, a Unix socket to its parent, for the configuration and the UDP socket its
 parent bound (the port listens, and queues what the robot sends, from before this process
 serves), answers "ok" and serves, with SHM the memory shared with the parent (``_shared``).
@@ -15,14 +16,16 @@ from __future__ import annotations
 import gc
 import os
 import signal
+import socket
 import sys
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
-if TYPE_CHECKING:
-    import numpy as np
+import numpy as np
 
-    from . import _shared as sh
-    from ._responder import RsiResponder
+from . import _shared as sh
+from ._priority import raise_priority
+from ._responder import RsiConfig, RsiResponder
+from ._transport import UdpTransport
 
 
 class _Target(NamedTuple):
@@ -32,24 +35,6 @@ class _Target(NamedTuple):
     b: float
     c: float
     joints: np.ndarray | None
-
-
-def raise_priority(priority: int | None) -> str:
-    """Ask the OS to run the calling process/thread first when it wakes (Linux SCHED_FIFO,
-    else a lower nice value); returns what was granted. Safe for code that blocks between
-    short bursts, as the RSI loops do; never used for busy loops."""
-    if priority is None:
-        return "default"
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return f"SCHED_FIFO {priority}"
-    except (AttributeError, OSError):
-        pass
-    try:
-        os.nice(-10)
-        return "nice -10"
-    except OSError:
-        return "default"
 
 
 _ZERO6 = (0.0,) * 6  # a ring row's values that the frame lacks (its flag says so)
@@ -62,8 +47,6 @@ def _ip_number(host: str) -> float:
 
 def _export(r: RsiResponder, k: np.ndarray, block: sh.SharedBlock) -> None:
     """Copy what the parent reads into the shared counters (after every wake)."""
-    import numpy as np
-
     meter, gate = r.meter, r.gate
     k["cycles"] = r._cycles
     k["malformed"] = r._malformed
@@ -91,8 +74,6 @@ def _export(r: RsiResponder, k: np.ndarray, block: sh.SharedBlock) -> None:
 
 
 def _record(cycle, k: np.ndarray, frames: np.ndarray) -> None:
-    from . import _shared as sh
-
     frame = cycle.frame
     n = int(k["frame_n"])
     actual, joints = frame.actual, frame.joints
@@ -126,14 +107,7 @@ def main(argv: list[str]) -> int:
     # first), so the responder must not die on it by itself.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     link_fd, shm_fd, priority, parent_pid = argv[1:5]
-    scheduling = raise_priority(int(priority) if priority else None)  # before the imports
-
-    import socket
-
-    from . import _shared as sh
-    from ._responder import RsiConfig, RsiResponder
-    from ._transport import UdpTransport
-
+    scheduling = raise_priority(int(priority) if priority else None)
     link = socket.socket(fileno=int(link_fd))
     block = sh.SharedBlock(int(shm_fd))
     os.close(int(shm_fd))

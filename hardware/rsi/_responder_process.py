@@ -44,8 +44,8 @@ from ._session import cycle_mismatch
 from ._transport import InProcessTransport, UdpTransport
 
 if TYPE_CHECKING:
-    from core import Settings
     from core.safety import RacketSetpoint
+    from core.settings import Settings
 
 FROM_SETTINGS = -1  # realtime_priority: take robot.rsi.realtime_priority
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])  # the directory holding `hardware`

@@ -1,10 +1,12 @@
-"""The simulated rig: world (ball, racket contact, floor; model or recorded flights), the fault
-plan it injects (``core.faults``, re-exported), and the whole rig as one set of devices (``SimulatedRig``: world, cameras, KUKA
+"""The simulated rig: world (ball, racket contact, floor; model or recorded flights), the KUKA
+controller speaking RSI (``SimKukaController``), the fault plan they inject (``core.faults``,
+re-exported), and the whole rig as one set of devices (``SimulatedRig``: world, cameras,
 controller)."""
 
 from core.faults import FaultPlan, FaultSpecError, parse_faults
 
 from ._camera_stream import MjpegCameraServer
+from ._controller import CommandRecord, ControllerStats, SimKukaController
 from ._rig import SimulatedRig
 from ._world import (
     BallSnapshot,
@@ -18,6 +20,8 @@ from ._world import (
 
 __all__ = [
     "BallSnapshot",
+    "CommandRecord",
+    "ControllerStats",
     "FaultPlan",
     "FaultSpecError",
     "MjpegCameraServer",
@@ -25,8 +29,9 @@ __all__ = [
     "RacketPose",
     "RacketTrack",
     "SampledTrack",
-    "SimulatedRig",
+    "SimKukaController",
     "SimWorld",
+    "SimulatedRig",
     "parse_faults",
     "racket_face_at",
 ]

@@ -12,9 +12,10 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-# the project's one flight integrator (drag + Magnus RK4), shared with the predictors
-from core._physics import _rk4_step
 from core.control import SHELL_INERTIA, contact_impulse
+
+# the project's one flight integrator (drag + Magnus RK4), shared with the predictors
+from core.physics import _rk4_step
 
 FloatArray = npt.NDArray[np.float64]
 

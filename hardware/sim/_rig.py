@@ -20,11 +20,12 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-from core import Settings, Throw
 from core.faults import FaultPlan, parse_faults
+from core.settings import Settings
+from core.throws import Throw
 
 from ..cameras import SimulatedCameraPair
-from ..rsi import SimKukaController
+from ._controller import SimKukaController
 from ._world import BallSnapshot, RacketHit, SimWorld
 
 FloatArray = npt.NDArray[np.float64]

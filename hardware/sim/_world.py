@@ -21,9 +21,11 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from core import FlightModel, Settings, Throw, sample_throw
 from core.control import SHELL_INERTIA, contact_impulse
+from core.physics import FlightModel
 from core.prediction import RecordedFlight
+from core.settings import Settings
+from core.throws import Throw, sample_throw
 
 from ._contact import FLOOR_CONTACT, RACKET_CONTACT, advance_ball
 

@@ -33,15 +33,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
-from core import Settings, matrix_to_abc
 from core.faults import FaultPlan
+from core.frames import matrix_to_abc
 from core.kinematics import HOME_JOINTS, JOINT_LOWER, JOINT_UPPER, racket_joints, racket_pose
+from core.settings import Settings
 
-from ._codec import FloatArray, RobFrame, RsiProtocolError, SenFrame, build_rob, parse_sen
+from ..rsi import Address, RobFrame, RsiProtocolError, SenFrame, UdpTransport, build_rob, parse_sen
 from ._motion import advance_motion, pose_matrix, record_pose, track_window
-from ._transport import Address, UdpTransport
 
+FloatArray = npt.NDArray[np.float64]
 log = logging.getLogger(__name__)
 
 _SUBSTEP_S = 0.0005  # motion integration step

@@ -15,13 +15,13 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from core import Settings
 from core.kinematics import StepResponse, StepStatistics, analyse_strokes, summarise_steps
 from core.safety import RacketSetpoint, SafetyEnvelope
+from core.settings import Settings
 
+from ..sim import SimKukaController
 from ._responder import RsiResponder
 from ._responder_process import RsiResponderProcess
-from ._sim_controller import SimKukaController
 from ._transport import InProcessTransport
 
 HOLD_S = 0.35  # long enough for a 5 cm stroke plus the dead time to settle

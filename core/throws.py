@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from ._physics import FlightModel, propagate
+from .physics import FlightModel, propagate
 
 FloatArray = npt.NDArray[np.float64]
 REV = 2.0 * math.pi
