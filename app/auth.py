@@ -25,7 +25,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
-from core.errors import JugglerError
+from core.errors import LocatedError
 from core.settings import Settings
 
 TOKEN_BYTES = 24  # 32 URL-safe characters
@@ -39,8 +39,9 @@ _BEARER = HTTPBearer(auto_error=False, description="the API token (see `juggler 
 BEARER_SCHEME = "HTTPBearer"  # its name in the OpenAPI document's security requirements
 
 
-class AuthError(JugglerError, ValueError):
-    """A token or bind address that cannot be used; the message says why."""
+class AuthError(LocatedError, ValueError):
+    """A token or bind address that cannot be used: ``where: problem``, ``where`` the token's
+    origin (``token file …``, ``--token``, ``JUGGLER_TOKEN``) or the refused bind."""
 
 
 @dataclass(frozen=True)
@@ -62,11 +63,11 @@ def validate_token(token: str, origin: str) -> str:
     token = token.strip()
     if len(token) < MIN_TOKEN_LENGTH:
         raise AuthError(
-            f"{origin}: token too short ({len(token)} characters, need ≥ {MIN_TOKEN_LENGTH})"
+            origin, f"token too short ({len(token)} characters, need ≥ {MIN_TOKEN_LENGTH})"
         )
     bad = sorted(set(token) - _TOKEN_ALPHABET)
     if bad:
-        raise AuthError(f"{origin}: token may only use A-Z a-z 0-9 - _, found {''.join(bad)!r}")
+        raise AuthError(origin, f"token may only use A-Z a-z 0-9 - _, found {''.join(bad)!r}")
     return token
 
 
@@ -84,8 +85,8 @@ def check_bind(host: str, explicit_token: bool) -> None:
     """Refuse to listen beyond this machine unless the operator chose the token."""
     if not is_loopback(host) and not explicit_token:
         raise AuthError(
-            f"refusing to bind {host!r} (not loopback) without an explicit token: "
-            "pass --token or set JUGGLER_TOKEN"
+            f"refusing to bind {host!r} (not loopback) without an explicit token",
+            "pass --token or set JUGGLER_TOKEN",
         )
 
 
@@ -95,9 +96,10 @@ def read_token_file(path: Path) -> ApiToken:
     token = _read_token_file(path)
     if token is None:
         raise AuthError(
-            f"token file {path}: not found; create it with e.g. "
+            f"token file {path}",
+            "not found; create it with e.g. "
             f"python3 -c 'import secrets; print(secrets.token_urlsafe(24))' > {path} "
-            f"&& chmod 600 {path}"
+            f"&& chmod 600 {path}",
         )
     return ApiToken(token, "file", path)
 
@@ -108,9 +110,9 @@ def _read_token_file(path: Path) -> str | None:
     except FileNotFoundError:
         return None
     except (OSError, UnicodeDecodeError) as exc:
-        raise AuthError(f"token file {path}: cannot be read: {exc}") from None
+        raise AuthError(f"token file {path}", f"cannot be read: {exc}") from None
     if path.stat().st_mode & 0o077:
-        raise AuthError(f"token file {path}: readable by others; run chmod 600 {path}")
+        raise AuthError(f"token file {path}", f"readable by others; run chmod 600 {path}")
     return validate_token(text, f"token file {path}")
 
 
@@ -138,10 +140,10 @@ def resolve_token(settings: Settings) -> ApiToken:
     except FileExistsError:
         existing = _read_token_file(path)
         if existing is None:
-            raise AuthError(f"token file {path}: vanished while being created") from None
+            raise AuthError(f"token file {path}", "vanished while being created") from None
         return ApiToken(existing, "file", path)
     except OSError as exc:
-        raise AuthError(f"token file {path}: cannot be written: {exc}") from None
+        raise AuthError(f"token file {path}", f"cannot be written: {exc}") from None
     return ApiToken(token, "generated", path)
 
 

@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from core.errors import JugglerError
+from core.errors import LocatedError
 from core.frames import abc_to_matrix, look_at, make_transform, matrix_to_abc, rot_x, rot_y
 from core.settings import CameraSettings, Settings
 from core.vision import (
@@ -65,8 +65,15 @@ ROBOT_COLUMNS = (
 )
 
 
-class CalibrationFileError(JugglerError, ValueError):
-    """A calibration, image or sample file that cannot be used; the message says why."""
+class CalibrationFileError(LocatedError, ValueError):
+    """A calibration, image or sample file that cannot be used: ``where[, line n]: problem``
+    (``where`` the file, or the field inside it, e.g. ``calibration file c.json.cameras[0].K``)."""
+
+    AT = "{where}, line {at}"
+
+    def __init__(self, where: str, problem: str, line: int | None = None) -> None:
+        super().__init__(where, problem, line)
+        self.line = line
 
 
 # --- the file --------------------------------------------------------------------------
@@ -108,11 +115,11 @@ def _matrix(value: Any, shape: tuple[int, ...], where: str) -> FloatArray:
     try:
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError):
-        raise CalibrationFileError(f"{where}: expected numbers of shape {shape}") from None
+        raise CalibrationFileError(where, f"expected numbers of shape {shape}") from None
     if arr.shape != shape:
-        raise CalibrationFileError(f"{where}: expected shape {shape}, got {arr.shape}")
+        raise CalibrationFileError(where, f"expected shape {shape}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise CalibrationFileError(f"{where}: contains NaN or infinity")
+        raise CalibrationFileError(where, "contains NaN or infinity")
     return arr
 
 
@@ -120,10 +127,10 @@ def _camera_from_json(
     obj: Any, where: str, size: tuple[int, int]
 ) -> tuple[PinholeCamera, float | None]:
     if not isinstance(obj, dict):
-        raise CalibrationFileError(f"{where}: expected an object")
+        raise CalibrationFileError(where, "expected an object")
     name = obj.get("name")
     if not isinstance(name, str) or not 1 <= len(name) <= 32:
-        raise CalibrationFileError(f"{where}.name: expected a name of 1-32 characters")
+        raise CalibrationFileError(f"{where}.name", "expected a name of 1-32 characters")
     K = _matrix(obj.get("K"), (3, 3), f"{where}.K")
     if (
         K[0, 0] <= 0
@@ -133,7 +140,7 @@ def _camera_from_json(
         or not np.allclose(K[2], [0, 0, 1])
     ):
         raise CalibrationFileError(
-            f"{where}.K: expected [[fx,0,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0"
+            f"{where}.K", "expected [[fx,0,cx],[0,fy,cy],[0,0,1]] with fx, fy > 0"
         )
     dist = _matrix(obj.get("dist"), (5,), f"{where}.dist")
     T = _matrix(obj.get("T_world_cam"), (4, 4), f"{where}.T_world_cam")
@@ -144,25 +151,25 @@ def _camera_from_json(
         or not np.allclose(T[3], [0, 0, 0, 1])
     ):
         raise CalibrationFileError(
-            f"{where}.T_world_cam: not a rigid transform (rotation + translation)"
+            f"{where}.T_world_cam", "not a rigid transform (rotation + translation)"
         )
     rms = obj.get("rms_px")
     if rms is not None and not isinstance(rms, int | float):
-        raise CalibrationFileError(f"{where}.rms_px: expected a number or null")
+        raise CalibrationFileError(f"{where}.rms_px", "expected a number or null")
     return PinholeCamera(name, K, dist, T, size[0], size[1]), None if rms is None else float(rms)
 
 
 def calibration_from_json(data: Any, where: str = "calibration") -> RigCalibration:
     """Validate a parsed calibration document."""
     if not isinstance(data, dict):
-        raise CalibrationFileError(f"{where}: expected a JSON object")
+        raise CalibrationFileError(where, "expected a JSON object")
     if data.get("format") != FORMAT:
         raise CalibrationFileError(
-            f"{where}: 'format' must be {FORMAT!r}, got {data.get('format')!r}"
+            where, f"'format' must be {FORMAT!r}, got {data.get('format')!r}"
         )
     if data.get("version") != VERSION:
         raise CalibrationFileError(
-            f"{where}: unsupported version {data.get('version')!r} (expected {VERSION})"
+            where, f"unsupported version {data.get('version')!r} (expected {VERSION})"
         )
     size = data.get("image_size")
     if not (
@@ -170,23 +177,23 @@ def calibration_from_json(data: Any, where: str = "calibration") -> RigCalibrati
         and len(size) == 2
         and all(isinstance(v, int) and 16 <= v <= 16384 for v in size)
     ):
-        raise CalibrationFileError(f"{where}.image_size: expected [width, height] in pixels")
+        raise CalibrationFileError(f"{where}.image_size", "expected [width, height] in pixels")
     cams = data.get("cameras")
     if not isinstance(cams, list) or len(cams) != 2:
-        raise CalibrationFileError(f"{where}.cameras: expected a list of two cameras")
+        raise CalibrationFileError(f"{where}.cameras", "expected a list of two cameras")
     (left, rms_l), (right, rms_r) = (
         _camera_from_json(c, f"{where}.cameras[{i}]", (size[0], size[1]))
         for i, c in enumerate(cams)
     )
     if left.name == right.name:
-        raise CalibrationFileError(f"{where}.cameras: the two cameras need distinct names")
+        raise CalibrationFileError(f"{where}.cameras", "the two cameras need distinct names")
     sections = {}
     for key in ("stereo", "robot"):
         sec = data.get(key)
         if sec is not None and not (
             isinstance(sec, dict) and all(isinstance(v, int | float) for v in sec.values())
         ):
-            raise CalibrationFileError(f"{where}.{key}: expected an object of numbers or null")
+            raise CalibrationFileError(f"{where}.{key}", "expected an object of numbers or null")
         sections[key] = sec
     return RigCalibration(
         StereoRig(left, right), (rms_l, rms_r), sections["stereo"], sections["robot"]
@@ -198,11 +205,11 @@ def load_calibration(path: str | Path) -> RigCalibration:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise CalibrationFileError(f"calibration file {path}: not found") from None
+        raise CalibrationFileError(f"calibration file {path}", "not found") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise CalibrationFileError(f"calibration file {path}: cannot be read: {exc}") from None
+        raise CalibrationFileError(f"calibration file {path}", f"cannot be read: {exc}") from None
     except json.JSONDecodeError as exc:
-        raise CalibrationFileError(f"calibration file {path}: not valid JSON: {exc}") from None
+        raise CalibrationFileError(f"calibration file {path}", f"not valid JSON: {exc}") from None
     return calibration_from_json(data, f"calibration file {path}")
 
 
@@ -253,8 +260,9 @@ def settings_with_calibration(
     left = calibration.rig.left
     if (left.width, left.height) != (rig_s.width, rig_s.height):
         raise CalibrationFileError(
-            f"calibration is for {left.width}x{left.height} images, the cameras deliver "
-            f"{rig_s.width}x{rig_s.height}"
+            "calibration",
+            f"for {left.width}x{left.height} images, the cameras deliver "
+            f"{rig_s.width}x{rig_s.height} (camera_rig.width/height)",
         )
     cams = tuple(
         _camera_settings(c, o) for c, o in zip(calibration.rig.cameras, rig_s.cameras, strict=True)
@@ -283,7 +291,7 @@ def image_paths(items: Sequence[str | Path]) -> list[Path]:
         elif p.is_file():
             out.append(p)
         else:
-            raise CalibrationFileError(f"image {p}: no such file or directory")
+            raise CalibrationFileError(f"image {p}", "no such file or directory")
     return out
 
 
@@ -292,11 +300,11 @@ def load_image(path: Path, size: tuple[int, int]) -> npt.NDArray[np.uint8]:
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if img is None:
         raise CalibrationFileError(
-            f"image {path}: not an image OpenCV can read (PNG, JPEG, BMP, TIFF, PGM)"
+            f"image {path}", "not an image OpenCV can read (PNG, JPEG, BMP, TIFF, PGM)"
         )
     if (img.shape[1], img.shape[0]) != size:
         raise CalibrationFileError(
-            f"image {path}: {img.shape[1]}x{img.shape[0]}, expected {size[0]}x{size[1]}"
+            f"image {path}", f"{img.shape[1]}x{img.shape[0]}, expected {size[0]}x{size[1]}"
         )
     return img
 
@@ -333,7 +341,7 @@ def calibrate_camera_images(
     """Intrinsics of one camera from its chessboard images; its pose is kept."""
     names = [c.name for c in calibration.rig.cameras]
     if camera not in names:
-        raise CalibrationFileError(f"camera {camera!r}: expected one of {', '.join(names)}")
+        raise CalibrationFileError(f"camera {camera!r}", f"expected one of {', '.join(names)}")
     idx = names.index(camera)
     cam = calibration.rig.cameras[idx]
     size = (cam.width, cam.height)
@@ -364,7 +372,8 @@ def calibrate_stereo_images(
     pose; the right one is placed by the stereo result (``calibrate robot`` then moves both)."""
     if len(left_paths) != len(right_paths):
         raise CalibrationFileError(
-            f"stereo: {len(left_paths)} left and {len(right_paths)} right images; they must pair up"
+            "stereo",
+            f"{len(left_paths)} left and {len(right_paths)} right images; they must pair up",
         )
     left, right = calibration.rig.cameras
     size = (left.width, left.height)
@@ -377,7 +386,7 @@ def calibrate_stereo_images(
     ]
     if len(both) < 3:
         raise CalibrationError(
-            f"stereo: the board was found in both images of only {len(both)} pairs (need 3)"
+            "stereo", f"the board was found in both images of only {len(both)} pairs (need 3)"
         )
     # each camera's intrinsics from every view it found the board in, then refined jointly
     il = calibrate_intrinsics([c for c in cl if c is not None], pattern, square_m, size)
@@ -420,31 +429,33 @@ def load_robot_samples(path: str | Path) -> RobotSamples:
         with path.open(newline="", encoding="utf-8") as fh:
             rows = list(csv.reader(fh))
     except FileNotFoundError:
-        raise CalibrationFileError(f"samples file {path}: not found") from None
+        raise CalibrationFileError(f"samples file {path}", "not found") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise CalibrationFileError(f"samples file {path}: cannot be read: {exc}") from None
+        raise CalibrationFileError(f"samples file {path}", f"cannot be read: {exc}") from None
     if not rows or tuple(h.strip() for h in rows[0]) != ROBOT_COLUMNS:
-        raise CalibrationFileError(f"samples file {path}: header must be {','.join(ROBOT_COLUMNS)}")
+        raise CalibrationFileError(
+            f"samples file {path}", f"header must be {','.join(ROBOT_COLUMNS)}"
+        )
     values = []
     for n, row in enumerate(rows[1:], start=2):
         if not row:
             continue
         if len(row) != len(ROBOT_COLUMNS):
             raise CalibrationFileError(
-                f"samples file {path}, line {n}: expected {len(ROBOT_COLUMNS)} values, got {len(row)}"
+                f"samples file {path}", f"expected {len(ROBOT_COLUMNS)} values, got {len(row)}", n
             )
         try:
             vals = [float(v) for v in row]
         except ValueError:
             raise CalibrationFileError(
-                f"samples file {path}, line {n}: not all values are numbers"
+                f"samples file {path}", "not all values are numbers", n
             ) from None
         if not all(math.isfinite(v) for v in vals):
-            raise CalibrationFileError(f"samples file {path}, line {n}: NaN or infinity")
+            raise CalibrationFileError(f"samples file {path}", "NaN or infinity", n)
         values.append(vals)
     if len(values) < 3:
         raise CalibrationFileError(
-            f"samples file {path}: need at least 3 samples, got {len(values)}"
+            f"samples file {path}", f"need at least 3 samples, got {len(values)}"
         )
     arr = np.array(values)
     T = np.array([make_transform(abc_to_matrix(*np.deg2rad(v[3:6])), v[0:3] / 1000.0) for v in arr])
@@ -509,7 +520,7 @@ def calibrate_from_images(
                 )
                 result["cameras"].append(summary)
         if not result["cameras"]:
-            raise CalibrationError("need at least 3 chessboard images of one camera")
+            raise CalibrationError("intrinsics", "need at least 3 chessboard images of one camera")
     result["calibration"] = calib.to_json()
     return result
 

@@ -15,7 +15,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from core.errors import JugglerError
+from core.errors import LocatedError
 from core.settings import Settings
 
 ENV_PREFIX = "JUGGLER_"
@@ -30,8 +30,15 @@ ENV_ALIASES = {
 }
 
 
-class SettingsError(JugglerError, ValueError):
-    """A settings file, variable or flag that cannot be used; the message says why."""
+class SettingsError(LocatedError, ValueError):
+    """A settings file, variable or flag that cannot be used: ``where: problem``, ``where`` the
+    file, ``environment``, ``command line`` or ``--set``; the settings' own checks give
+    ``invalid settings:`` and a line for each field (``invalid``)."""
+
+    @classmethod
+    def invalid(cls, fields: list[str]) -> SettingsError:
+        """One line per field that failed: ``name: why, got value (from where)``."""
+        return cls("invalid settings", "".join(f"\n  {line}" for line in fields))
 
 
 def _parse_value(text: str) -> Any:
@@ -44,17 +51,17 @@ def _parse_value(text: str) -> Any:
 def _set_path(tree: dict[str, Any], dotted: str, value: Any, origin: str) -> None:
     keys = [k for k in dotted.split(".") if k]
     if not keys:
-        raise SettingsError(f"{origin}: empty setting name")
+        raise SettingsError(origin, "empty setting name")
     node = tree
     for key in keys[:-1]:
         child = node.setdefault(key, {})
         if not isinstance(child, dict):
-            raise SettingsError(f"{origin}: {dotted}: '{key}' is a value, not a section")
+            raise SettingsError(origin, f"{dotted}: '{key}' is a value, not a section")
         node = child
     node[keys[-1]] = value
 
 
-def _format_errors(err: ValidationError, sources: Mapping[str, str]) -> str:
+def _field_problems(err: ValidationError, sources: Mapping[str, str]) -> list[str]:
     lines = []
     for e in err.errors():
         parts = [str(p) for p in e["loc"]]
@@ -66,8 +73,8 @@ def _format_errors(err: ValidationError, sources: Mapping[str, str]) -> str:
         got = e.get("input")
         shown = "" if isinstance(got, dict) else f", got {got!r}"
         msg = e["msg"].removeprefix("Value error, ")
-        lines.append(f"  {field}: {msg}{shown}{where}" if field else f"  {msg}")
-    return "invalid settings:\n" + "\n".join(lines)
+        lines.append(f"{field}: {msg}{shown}{where}" if field else msg)
+    return lines
 
 
 def env_overrides(environ: Mapping[str, str]) -> dict[str, str]:
@@ -89,7 +96,7 @@ def parse_assignments(items: Iterable[str]) -> dict[str, str]:
     for item in items:
         name, sep, value = item.partition("=")
         if not sep or not name.strip():
-            raise SettingsError(f"--set {item!r}: expected NAME=VALUE, e.g. robot.rsi.cycle_ms=4")
+            raise SettingsError(f"--set {item!r}", "expected NAME=VALUE, e.g. robot.rsi.cycle_ms=4")
         out[name.strip()] = value
     return out
 
@@ -107,11 +114,11 @@ def load_settings(
         try:
             tree = tomllib.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
-            raise SettingsError(f"config file {path}: not found") from None
+            raise SettingsError(f"config file {path}", "not found") from None
         except tomllib.TOMLDecodeError as exc:
-            raise SettingsError(f"config file {path}: not valid TOML: {exc}") from None
+            raise SettingsError(f"config file {path}", f"not valid TOML: {exc}") from None
         except (OSError, UnicodeDecodeError) as exc:
-            raise SettingsError(f"config file {path}: cannot be read: {exc}") from None
+            raise SettingsError(f"config file {path}", f"cannot be read: {exc}") from None
     env = os.environ if environ is None else environ
     for dotted, raw in env_overrides(env).items():
         _set_path(tree, dotted, _parse_value(raw), "environment")
@@ -123,4 +130,4 @@ def load_settings(
     try:
         return Settings.model_validate(tree)
     except ValidationError as exc:
-        raise SettingsError(_format_errors(exc, sources)) from None
+        raise SettingsError.invalid(_field_problems(exc, sources)) from None

@@ -15,15 +15,16 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from core.errors import JugglerError
+from core.errors import LocatedError
 from core.settings import Settings
 from hardware.cameras import CameraError, CameraPair, open_camera_pair
 from hardware.rsi import RsiResponder, RsiResponderProcess, open_responder
 from hardware.sim import SimulatedRig
 
 
-class DeviceError(JugglerError, RuntimeError):
-    """A device that cannot be used; one line that names the setting to check."""
+class DeviceError(LocatedError, RuntimeError):
+    """A device that cannot be used: ``device: problem``, one line that names the setting to
+    check (``device``: ``cameras``, ``RSI``, ``the runtime's process``)."""
 
 
 @dataclass
@@ -41,7 +42,7 @@ def open_devices(settings: Settings, clock: Callable[[], float]) -> Devices:
     try:
         cameras = open_camera_pair(settings, clock=clock)
     except CameraError as exc:
-        raise DeviceError(f"cameras: {exc}") from None
+        raise DeviceError("cameras", str(exc)) from None
     return Devices(open_responder(settings), cameras, None)
 
 

@@ -218,9 +218,10 @@ class Runtime:
             self._robot_feed = None
             busy = exc.errno == errno.EADDRINUSE
             raise DeviceError(
-                f"RSI: cannot listen on {rsi.listen_host}:{rsi.listen_port} (UDP): "
+                "RSI",
+                f"cannot listen on {rsi.listen_host}:{rsi.listen_port} (UDP): "
                 + ("the port is in use (another juggler serve?)" if busy else str(exc.strerror))
-                + "; set robot.rsi.listen_port (0 = any free port) and the controller's PORT"
+                + "; set robot.rsi.listen_port (0 = any free port) and the controller's PORT",
             ) from None
         try:
             if self.sim is not None:
@@ -229,7 +230,7 @@ class Runtime:
                 self.cameras.start()
         except CameraError as exc:
             self._stop_devices()
-            raise DeviceError(f"cameras: {exc}") from None
+            raise DeviceError("cameras", str(exc)) from None
         if self.recorder is not None:
             self.recorder.start()
         # Everything built so far (modules, compiled kernels, settings, devices) lives as long

@@ -117,7 +117,7 @@ def _child(settings_json: str, conn: Connection, shm_name: str) -> None:
     try:
         runtime.start()
     except DeviceError as exc:
-        conn.send(("error", str(exc)))
+        conn.send(("error", exc))  # it pickles with its device and problem
         snapshots.close()
         return
     conn.send(("ready", {"rsi_address": runtime.rsi_address}))
@@ -222,15 +222,15 @@ class RuntimeProcess:
         self._conn = parent
         if not parent.poll(timeout_s):
             self.stop()
-            raise DeviceError("the runtime's process did not start in time")
+            raise DeviceError("the runtime's process", "did not start in time")
         try:
             status, value = parent.recv()
         except EOFError:
             self.stop()
-            raise DeviceError("the runtime's process died while starting") from None
+            raise DeviceError("the runtime's process", "died while starting") from None
         if status == "error":
             self.stop()
-            raise DeviceError(value)
+            raise value  # the child's DeviceError, as raised there
         self._info = value
         self._reader = threading.Thread(
             target=self._read_answers, name="runtime-answers", daemon=True

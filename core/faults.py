@@ -10,11 +10,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from .errors import JugglerError
+from .errors import LocatedError
 
 
-class FaultSpecError(JugglerError, ValueError):
-    """A fault specification that cannot be parsed; ``str()`` names the offending part."""
+class FaultSpecError(LocatedError, ValueError):
+    """A fault specification that cannot be parsed: ``where: problem``, ``where`` the offending
+    part (``fault 'drop:2'``) or ``FaultPlan`` field."""
 
 
 @dataclass(frozen=True)
@@ -94,7 +95,7 @@ class FaultPlan:
             value = getattr(self, b.field)
             if value is not None and not b.lo <= value <= b.hi:
                 raise FaultSpecError(
-                    f"FaultPlan.{b.field} = {value!r}: must be within [{b.lo:g}, {b.hi:g}]"
+                    f"FaultPlan.{b.field} = {value!r}", f"must be within [{b.lo:g}, {b.hi:g}]"
                 )
 
     @property
@@ -116,9 +117,9 @@ def _number(part: str, text: str, b: FaultBound) -> float:
     try:
         value = float(text)
     except ValueError:
-        raise FaultSpecError(f"fault {part!r}: {text!r} is not a number") from None
+        raise FaultSpecError(f"fault {part!r}", f"{text!r} is not a number") from None
     if not b.lo <= value <= b.hi:  # NaN fails this too
-        raise FaultSpecError(f"fault {part!r}: value must be within [{b.lo:g}, {b.hi:g}]")
+        raise FaultSpecError(f"fault {part!r}", f"value must be within [{b.lo:g}, {b.hi:g}]")
     return value
 
 
@@ -130,7 +131,7 @@ def parse_faults(spec: str, base: FaultPlan | None = None) -> FaultPlan:
     """
     plan = base if base is not None else FaultPlan()
     if len(spec) > MAX_SPEC_CHARS:
-        raise FaultSpecError(f"fault specification longer than {MAX_SPEC_CHARS} characters")
+        raise FaultSpecError("fault specification", f"longer than {MAX_SPEC_CHARS} characters")
     for raw in spec.split(","):
         part = raw.strip()
         if not part:
@@ -139,12 +140,12 @@ def parse_faults(spec: str, base: FaultPlan | None = None) -> FaultPlan:
         name = name.strip().lower()
         b = BOUNDS.get(name)
         if b is None:
-            raise FaultSpecError(f"unknown fault {name!r}: expected {grammar_text()}")
+            raise FaultSpecError(f"unknown fault {name!r}", f"expected {grammar_text()}")
         update: dict[str, object] = {"desync": True} if name == "desync" else {}
         if value:
             update[b.field] = _number(part, value, b)
         elif not b.optional:
             needs = "a probability" if b.what == "P" else "seconds"
-            raise FaultSpecError(f"fault {part!r}: needs {needs}, e.g. {b.example}")
+            raise FaultSpecError(f"fault {part!r}", f"needs {needs}, e.g. {b.example}")
         plan = replace(plan, **update)
     return plan

@@ -124,7 +124,7 @@ class FakeCamera:
 
     def trigger(self) -> None:
         if self.serial in self.world.unplugged:
-            raise CameraError("write_register timeout")
+            raise CameraError("TriggerSoftware", "write_register timeout")
         self.world.triggered[self.serial] += 1
         self.triggers.put(time.monotonic())
 
@@ -148,14 +148,14 @@ class FakeCameras:
         self.opened: list[FakeCamera] = []
         self.triggered = dict.fromkeys(serials, 0)
         self.image_size: tuple[int, int] | None = None
-        self.refuse: str | None = None
+        self.refuse: tuple[str, str] | None = None  # a CameraError's where and problem
 
     def discover(self) -> list[str]:
         return [s for s in self.serials if s not in self.unplugged]
 
     def open(self, serial: str, rig: CameraRigSettings) -> FakeCamera:
         if self.refuse is not None:
-            raise CameraError(self.refuse)
+            raise CameraError(*self.refuse)
         camera = FakeCamera(self, serial, rig)
         self.opened.append(camera)
         return camera
@@ -242,7 +242,7 @@ def test_absent_camera_names_the_setting_and_lists_what_was_found() -> None:
 
 def test_a_camera_that_refuses_the_settings_fails_start_and_is_released() -> None:
     cameras = FakeCameras(("L", "R"))
-    cameras.refuse = "camera_rig.width = 6000: the camera takes 16–2048 px in steps of 16"
+    cameras.refuse = ("camera_rig.width = 6000", "the camera takes 16–2048 px in steps of 16")
     with pytest.raises(
         CameraError, match=r"camera left \(camera_rig.devices\[0\] = 'L'\): camera_rig.width"
     ):

@@ -24,7 +24,7 @@ from pydantic import (
 )
 
 from app.state import Mode, SystemState, TunableParams
-from core.errors import JugglerError
+from core.errors import LocatedError
 from core.faults import (
     FAULT_SPEC_PATTERN,
     MAX_SPEC_CHARS,
@@ -243,17 +243,15 @@ class ParamsIn(TunableParams):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
-class ThrowsFileError(JugglerError, ValueError):
+class ThrowsFileError(LocatedError, ValueError):
     """A throws file (``--throws-file``, scripted throws) that cannot be used:
     ``origin: [throw i: ]problem``, the problem naming the field."""
 
+    AT = "{where}: throw {at}"
+
     def __init__(self, origin: str, problem: str, throw: int | None = None) -> None:
         super().__init__(origin, problem, throw)
-        self.origin, self.problem, self.throw = origin, problem, throw
-
-    def __str__(self) -> str:
-        where = self.origin if self.throw is None else f"{self.origin}: throw {self.throw}"
-        return f"{where}: {self.problem}"
+        self.origin, self.throw = origin, throw
 
 
 _AXES = {"position": "xyz", "velocity": "xyz", "spin": "xyz"}

@@ -62,7 +62,7 @@ RecordingId = Annotated[
 def _http_error(exc: Exception) -> HTTPException:
     if isinstance(exc, InvalidRecordingId):
         return HTTPException(status.HTTP_400_BAD_REQUEST, detail=str(exc))
-    return HTTPException(status.HTTP_404_NOT_FOUND, detail=str(exc.args[0] if exc.args else exc))
+    return HTTPException(status.HTTP_404_NOT_FOUND, detail=str(exc))
 
 
 def make_router(store: RecordingStore, require_token: Callable[..., Any]) -> APIRouter:

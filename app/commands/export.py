@@ -32,12 +32,10 @@ def export_csv(path: str | Path, out_dir: str | Path) -> tuple[list[Path], int, 
     loaded = load_recording(path, ["/measurement"])
     by_throw, malformed = measurements_by_throw(loaded)
     if not by_throw:
-        raise RecordingFileError(
-            f"{path}: no usable /measurement messages (not a juggler recording?)"
-        )
+        raise RecordingFileError(path, "no usable /measurement messages (not a juggler recording?)")
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
-        raise RecordingFileError(f"--csv {out}: exists and is not a folder")
+        raise RecordingFileError(f"--csv {out}", "exists and is not a folder")
     out.mkdir(parents=True, exist_ok=True)
     files, repeated = [], 0
     for throw_id, rows in sorted(by_throw.items()):

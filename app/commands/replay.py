@@ -105,15 +105,20 @@ def _final(pred: dict | None) -> dict | None:
     return {"n": pred["n"], "position": [float(x) for x in pred["position"]], "time": pred["time"]}
 
 
-def replay(loaded, settings, kind: str | None, pinned: set[str] = frozenset()) -> dict:
-    """Compare re-run predictions with the live ones; see the module docstring."""
+def replay(
+    loaded, settings, kind: str | None, pinned: set[str] = frozenset(), source: str = "recording"
+) -> dict:
+    """Compare re-run predictions with the live ones; see the module docstring (``source``
+    names the recording in errors)."""
     from app.recording.errors import RecordingFileError
     from app.recording.reader import measurements_by_throw
     from core.prediction import ImpactPrediction, bounce_prior, make_predictor
 
     by_throw, malformed = measurements_by_throw(loaded)
     if not by_throw:
-        raise RecordingFileError("no usable /measurement messages (not a juggler recording?)")
+        raise RecordingFileError(
+            source, "no usable /measurement messages (not a juggler recording?)"
+        )
     live_kinds = Counter(m.get("predictor") for c, _, m in loaded.messages if c == "/prediction")
     live_kind = live_kinds.most_common(1)[0][0] if live_kinds else None
     if kind is None:
@@ -241,10 +246,10 @@ def run(args: argparse.Namespace) -> int:
                 f"juggler replay: {args.file} is cut off; reading its complete records",
                 file=sys.stderr,
             )
-        result = replay(loaded, settings, args.predictor, set(parse_assignments(args.set)))
-    except RecordingFileError as exc:
-        text = str(exc) if str(args.file) in str(exc) else f"{args.file}: {exc}"
-        print(f"juggler replay: {text}", file=sys.stderr)
+        pinned = set(parse_assignments(args.set))
+        result = replay(loaded, settings, args.predictor, pinned, source=str(args.file))
+    except RecordingFileError as exc:  # it names the file
+        print(f"juggler replay: {exc}", file=sys.stderr)
         return 2
     except ValidationError as exc:
         print(

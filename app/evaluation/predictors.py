@@ -27,7 +27,7 @@ import numpy.typing as npt
 from scipy import stats
 from tqdm import tqdm
 
-from core.errors import JugglerError
+from core.errors import LocatedError
 from core.physics import FlightModel
 from core.prediction import (
     FlightFit,
@@ -67,16 +67,14 @@ MAX_PLANE_M = 100.0  # offline planes: any height a recording can have
 MEASUREMENT_NOISE_M = 0.0015
 
 
-class TrajectoryFileError(JugglerError, ValueError):
+class TrajectoryFileError(LocatedError, ValueError):
     """A trajectory CSV (or its folder) that cannot be used: ``path[:line]: problem``."""
 
-    def __init__(self, path: str | Path, problem: str, line: int | None = None) -> None:
-        super().__init__(str(path), problem, line)  # the arguments: it pickles to a worker
-        self.path, self.problem, self.line = str(path), problem, line
+    AT = "{where}:{at}"
 
-    def __str__(self) -> str:
-        where = self.path if self.line is None else f"{self.path}:{self.line}"
-        return f"{where}: {self.problem}"
+    def __init__(self, path: str | Path, problem: str, line: int | None = None) -> None:
+        super().__init__(path, problem, line)
+        self.path, self.line = self.where, line
 
 
 def read_trajectory_csv(path: str | Path) -> tuple[FloatArray, FloatArray]:

@@ -4,7 +4,7 @@ catches a bad file or id)."""
 
 from __future__ import annotations
 
-from core.errors import JugglerError
+from core.errors import JugglerError, LocatedError
 
 
 class InvalidRecordingId(JugglerError, ValueError):
@@ -12,11 +12,19 @@ class InvalidRecordingId(JugglerError, ValueError):
 
 
 class RecordingNotFound(JugglerError, LookupError):
-    """No finished recording with that id (→ HTTP 404)."""
+    """No finished recording with that id (→ HTTP 404): ``no recording 'id'``."""
+
+    def __init__(self, recording_id: str) -> None:
+        super().__init__(recording_id)
+        self.recording_id = recording_id
+
+    def __str__(self) -> str:
+        return f"no recording {self.recording_id!r}"
 
 
-class RecordingFileError(JugglerError, ValueError):
-    """A file that is not a readable recording; the message names the file and the problem."""
+class RecordingFileError(LocatedError, ValueError):
+    """A file that is not a readable recording: ``file: problem`` (the file's path or name, or
+    the flag that named it)."""
 
 
 class InvalidMessage(JugglerError, ValueError):

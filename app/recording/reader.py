@@ -81,14 +81,14 @@ def _open(path: Path) -> IO[bytes]:
     try:
         f = open(path, "rb")
     except FileNotFoundError:
-        raise RecordingFileError(f"{path}: not found") from None
+        raise RecordingFileError(path, "not found") from None
     except IsADirectoryError:
-        raise RecordingFileError(f"{path}: is a directory, expected an .mcap file") from None
+        raise RecordingFileError(path, "is a directory, expected an .mcap file") from None
     except OSError as exc:
-        raise RecordingFileError(f"{path}: cannot be read: {exc.strerror}") from None
+        raise RecordingFileError(path, f"cannot be read: {exc.strerror}") from None
     if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
         f.close()
-        raise RecordingFileError(f"{path}: not an MCAP file (bad magic bytes)")
+        raise RecordingFileError(path, "not an MCAP file (bad magic bytes)")
     f.seek(0)
     return f
 
@@ -104,7 +104,7 @@ def _messages(f: IO[bytes], path: Path, wanted: set[str], complete: bool):
                 )
             ]
         except CORRUPT as exc:  # a corrupt chunk inside an otherwise complete file
-            raise RecordingFileError(f"{path}: corrupt MCAP data: {exc}") from None
+            raise RecordingFileError(path, f"corrupt MCAP data: {exc}") from None
     items = []
     channels: dict[int, str] = {}
     for record in iter_complete_records(f):

@@ -100,7 +100,7 @@ def recover_file(folder: Path, path: Path, recording_id: str) -> RecoveryReport 
                 path.unlink()  # killed before the first byte reached the disk
                 return None
             raise RecordingFileError(
-                f"{path.name}: not an MCAP file; moved to {set_aside(path).name}"
+                path.name, f"not an MCAP file; moved to {set_aside(path).name}"
             )
         source.seek(0)
         target = folder / f"{recording_id}{RECORDING_SUFFIX}"
@@ -146,7 +146,9 @@ def _copy(source: IO[bytes], tmp: Path, path: Path) -> tuple[int, int]:
             return _copy_records(source, tmp, path.name)
     except RecordingFileError as exc:
         tmp.unlink(missing_ok=True)
-        raise RecordingFileError(f"{exc}; moved to {set_aside(path).name}") from None
+        raise RecordingFileError(
+            exc.where, f"{exc.problem}; moved to {set_aside(path).name}"
+        ) from None
     except OSError as exc:
         tmp.unlink(missing_ok=True)
         if exc.errno in _NO_SPACE:  # filled up while copying: the source is intact
@@ -243,7 +245,7 @@ def _copy_records(source: IO[bytes], out_path: Path, recovered_from: str) -> tup
             if not copy.take(record):
                 break
         if not copy.header_seen:
-            raise RecordingFileError(f"{recovered_from}: not an MCAP file (no header)")
+            raise RecordingFileError(recovered_from, "not an MCAP file (no header)")
         first = copy.first_ns
         duration = 0.0 if first is None else (copy.last_ns - first) / 1e9
         for name, data in recovered_run(

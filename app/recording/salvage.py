@@ -135,7 +135,7 @@ class _Salvage:
         if os.pread(self._fd, 1, start) != bytes([_OPCODES.get(type(record), 0)]):
             raise _Stop("a record mcap's reader skips (unknown) or a summary record")
         if not self.header_seen and not isinstance(record, Header):
-            raise RecordingFileError(f"{self._name}: not an MCAP file (no header)")
+            raise RecordingFileError(self._name, "not an MCAP file (no header)")
         if isinstance(record, MessageIndex):
             self._message_index(record, start, end)
             return
@@ -274,7 +274,7 @@ def salvage_chunks(source: IO[bytes], out_path: Path, recovered_from: str) -> tu
     index this way, ``RecordingFileError`` for files that are not MCAP."""
     source.seek(0)
     if source.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-        raise RecordingFileError(f"{recovered_from}: not an MCAP file")
+        raise RecordingFileError(recovered_from, "not an MCAP file")
     stream = StrictReader(source)
     reader = StreamReader(
         stream,  # type: ignore[arg-type]  # mcap needs only read()
@@ -296,7 +296,7 @@ def salvage_chunks(source: IO[bytes], out_path: Path, recovered_from: str) -> tu
             break
     scan.close_chunk(at_end=True)
     if not scan.header_seen:
-        raise RecordingFileError(f"{recovered_from}: not an MCAP file (no header)")
+        raise RecordingFileError(recovered_from, "not an MCAP file (no header)")
     scan.check_summary()
     return _write(source, out_path, scan, recovered_from)
 

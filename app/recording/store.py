@@ -57,10 +57,10 @@ class RecordingStore:
         try:
             resolved = path.resolve(strict=True)
         except (FileNotFoundError, NotADirectoryError):
-            raise RecordingNotFound(f"no recording {recording_id!r}") from None
+            raise RecordingNotFound(recording_id) from None
         # a symlink leading out of the folder is not one of ours
         if resolved.parent != self.dir.resolve() or not resolved.is_file():
-            raise RecordingNotFound(f"no recording {recording_id!r}")
+            raise RecordingNotFound(recording_id)
         return resolved
 
     def delete(self, recording_id: str) -> None:
@@ -68,7 +68,7 @@ class RecordingStore:
         try:
             path.unlink()
         except FileNotFoundError:
-            raise RecordingNotFound(f"no recording {recording_id!r}") from None
+            raise RecordingNotFound(recording_id) from None
         with self._lock:
             self._cache.pop(recording_id, None)
 
@@ -113,7 +113,7 @@ class RecordingStore:
                 reader = SeekingReader(f)
                 summary = reader.get_summary()
                 if summary is None:
-                    raise RecordingFileError(f"{path.name}: no summary (cut off?)")
+                    raise RecordingFileError(path.name, "no summary (cut off?)")
                 meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
                 run = meta.get(METADATA_RUN)
                 stats = summary.statistics
@@ -135,7 +135,7 @@ class RecordingStore:
         except RecordingFileError:
             raise
         except (*CORRUPT, KeyError, IndexError) as exc:  # corrupt bytes, anywhere in mcap
-            raise RecordingFileError(f"{path.name}: not a readable MCAP file: {exc}") from None
+            raise RecordingFileError(path.name, f"not a readable MCAP file: {exc}") from None
         start = _parse_start(run, meta.get(METADATA_START), recording_id, mtime)
         return RecordingInfo(recording_id, start, duration, throws, bounces, size, recovered)
 

@@ -25,7 +25,7 @@ import numpy.typing as npt
 from scipy.interpolate import make_smoothing_spline
 from scipy.optimize import brentq
 
-from ..errors import JugglerError
+from ..errors import LocatedError
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -38,15 +38,12 @@ _SCAN_S = 0.001  # the crossing search samples the spline this finely before ref
 SMOOTHING_S = 0.03  # the smoothing spline's equivalent kernel width
 
 
-class RecordedFlightError(JugglerError, ValueError):
+class RecordedFlightError(LocatedError, ValueError):
     """A recorded flight that cannot be used or placed: ``name: problem``."""
 
     def __init__(self, name: str, problem: str) -> None:
-        super().__init__(name, problem)  # the arguments: it pickles to a worker
-        self.name, self.problem = name, problem
-
-    def __str__(self) -> str:
-        return f"{self.name}: {self.problem}"
+        super().__init__(name, problem)
+        self.name = name
 
 
 def first_bounce(z: FloatArray) -> int:

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import JugglerError
+from ..errors import LocatedError
 from ..frames import invert_transform, make_transform
 from ._camera import PinholeCamera, StereoRig
 from ._triangulate import Triangulator
@@ -25,8 +25,10 @@ _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-
 _CALIB_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 200, 1e-10)
 
 
-class CalibrationError(JugglerError, ValueError):
-    """Calibration input that cannot give a result (too few views, degenerate poses)."""
+class CalibrationError(LocatedError, ValueError):
+    """Calibration input that cannot give a result (too few views, degenerate poses):
+    ``step: problem``, the step ``intrinsics``, ``stereo``, ``rigid fit`` or
+    ``robot-to-camera``."""
 
 
 def chessboard_points(pattern: tuple[int, int], square_m: float) -> npt.NDArray[np.float32]:
@@ -89,7 +91,7 @@ def calibrate_intrinsics(
     """
     if len(image_points) < 3:
         raise CalibrationError(
-            f"intrinsics need at least 3 chessboard views, got {len(image_points)}"
+            "intrinsics", f"need at least 3 chessboard views, got {len(image_points)}"
         )
     obj = chessboard_points(pattern, square_m)
     rms, K, dist, _, _ = cv2.calibrateCamera(
@@ -123,10 +125,11 @@ def calibrate_stereo(
     """
     if len(left_points) != len(right_points):
         raise CalibrationError(
-            f"stereo needs paired views: {len(left_points)} left vs {len(right_points)} right"
+            "stereo",
+            f"{len(left_points)} left and {len(right_points)} right views; they must pair up",
         )
     if len(left_points) < 3:
-        raise CalibrationError(f"stereo needs at least 3 paired views, got {len(left_points)}")
+        raise CalibrationError("stereo", f"need at least 3 paired views, got {len(left_points)}")
     obj = chessboard_points(pattern, square_m)
     flags = (
         cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_FIX_K3
@@ -161,14 +164,18 @@ def fit_rigid_transform(p_a: FloatArray, p_b: FloatArray) -> tuple[FloatArray, f
     a = np.asarray(p_a, dtype=np.float64)
     b = np.asarray(p_b, dtype=np.float64)
     if a.shape != b.shape or a.ndim != 2 or a.shape[1] != 3:
-        raise CalibrationError(f"point sets must both be (N, 3), got {a.shape} and {b.shape}")
+        raise CalibrationError(
+            "rigid fit", f"point sets must both be (N, 3), got {a.shape} and {b.shape}"
+        )
     if len(a) < 3:
-        raise CalibrationError(f"a rigid fit needs at least 3 points, got {len(a)}")
+        raise CalibrationError("rigid fit", f"need at least 3 points, got {len(a)}")
     ca, cb = a.mean(axis=0), b.mean(axis=0)
     H = (a - ca).T @ (b - cb)
     U, S, Vt = np.linalg.svd(H)
     if S[1] < 1e-9 * max(S[0], 1e-300):
-        raise CalibrationError("the points are collinear: the rotation is not determined")
+        raise CalibrationError(
+            "rigid fit", "the points are collinear: the rotation is not determined"
+        )
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
     R = Vt.T @ D @ U.T
     t = cb - R @ ca
@@ -214,7 +221,9 @@ def calibrate_rig_to_world(
     for a, b in zip(np.asarray(px_left), np.asarray(px_right), strict=True):
         m = tri.from_pixels(a, b)
         if m is None:
-            raise CalibrationError(f"sample at pixels {a}, {b} triangulates behind a camera")
+            raise CalibrationError(
+                "robot-to-camera", f"the sample at pixels {a}, {b} triangulates behind a camera"
+            )
         p_rig.append(m.p_world)
     T, rms = fit_rigid_transform(np.array(p_rig), p_world)
     return RigPose(T, rms, len(p_rig))

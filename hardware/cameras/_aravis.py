@@ -32,18 +32,19 @@ def _import_aravis():
         import gi
     except ModuleNotFoundError:
         raise CameraError(
-            "camera_rig.genicam_backend = 'aravis' needs PyGObject: pip install 'juggler[aravis]' "
-            "(it builds against the Debian packages libgirepository1.0-dev libcairo2-dev "
-            "pkg-config), and Aravis itself: apt install gir1.2-aravis-0.8"
+            "camera_rig.genicam_backend = 'aravis'",
+            "needs PyGObject: pip install 'juggler[aravis]' (it builds against the Debian "
+            "packages libgirepository1.0-dev libcairo2-dev pkg-config), and Aravis itself: "
+            "apt install gir1.2-aravis-0.8",
         ) from None
     try:
         gi.require_version("Aravis", "0.8")
         from gi.repository import Aravis, GLib
     except (ValueError, ImportError):
         raise CameraError(
-            "camera_rig.genicam_backend = 'aravis': Aravis 0.8 is not installed "
-            "(apt install gir1.2-aravis-0.8; aravis-tools brings arv-viewer-0.8 to check the "
-            "cameras)"
+            "camera_rig.genicam_backend = 'aravis'",
+            "Aravis 0.8 is not installed (apt install gir1.2-aravis-0.8; aravis-tools brings "
+            "arv-viewer-0.8 to check the cameras)",
         ) from None
     return Aravis, GLib
 
@@ -70,11 +71,11 @@ class AravisBackend:
         with _SYSTEM_LOCK:
             device_id = self._ids.get(serial)
             if device_id is None:
-                raise CameraError("not found by the last discovery")
+                raise CameraError("Aravis", "not found by the last discovery")
             try:
                 camera = self._arv.Camera.new(device_id)
             except self._glib.Error as exc:
-                raise CameraError(f"Aravis cannot open {device_id} ({exc.message})") from None
+                raise CameraError("Aravis", f"cannot open {device_id} ({exc.message})") from None
         opened = _AravisCamera(self._arv, self._glib, camera)
         try:
             opened.configure(rig)
@@ -98,14 +99,14 @@ class _AravisCamera:
         try:
             return fn(*args)
         except self._glib.Error as exc:
-            raise CameraError(f"{what}: {exc.message}") from None
+            raise CameraError(what, exc.message) from None
 
     def configure(self, rig: CameraRigSettings) -> None:
         c, arv = self._camera, self._arv
         formats = self._call("pixel formats", c.dup_available_pixel_formats_as_strings)
         if "Mono8" not in formats:
             raise CameraError(
-                f"the camera has no Mono8 pixel format (it offers {', '.join(formats)})"
+                "PixelFormat", f"the camera has no Mono8 (it offers {', '.join(formats)})"
             )
         self._call("PixelFormat = Mono8", c.set_pixel_format_from_string, "Mono8")
         self._check_size(rig)
@@ -115,8 +116,8 @@ class _AravisCamera:
         exposure_us = rig.exposure_s * 1e6
         if not lo <= exposure_us <= hi:
             raise CameraError(
-                f"camera_rig.exposure_s = {rig.exposure_s:g}: the camera takes "
-                f"{lo * 1e-3:g}–{hi * 1e-3:g} ms"
+                f"camera_rig.exposure_s = {rig.exposure_s:g}",
+                f"the camera takes {lo * 1e-3:g}–{hi * 1e-3:g} ms",
             )
         self._call("camera_rig.exposure_s", c.set_exposure_time, exposure_us)
         self._call("AcquisitionMode", c.set_acquisition_mode, arv.AcquisitionMode.CONTINUOUS)
@@ -125,8 +126,8 @@ class _AravisCamera:
             rate = self._call("AcquisitionFrameRate", c.get_frame_rate)
             if abs(rate - rig.rate_hz) > 0.01 * rig.rate_hz:
                 raise CameraError(
-                    f"camera_rig.rate_hz = {rig.rate_hz:g}: the camera runs at {rate:g} fps "
-                    "at this size and exposure"
+                    f"camera_rig.rate_hz = {rig.rate_hz:g}",
+                    f"the camera runs at {rate:g} fps at this size and exposure",
                 )
         else:
             hardware = rig.trigger == "hardware"
@@ -139,7 +140,7 @@ class _AravisCamera:
                     else "camera_rig.trigger = 'software'"
                 )
                 raise CameraError(
-                    f"{setting}: the camera's trigger sources are {', '.join(sources) or 'none'}"
+                    setting, f"the camera's trigger sources are {', '.join(sources) or 'none'}"
                 )
             self._call(f"trigger on {source}", c.set_trigger, source)
         if c.is_gv_device() and rig.genicam_packet_size is not None:
@@ -164,7 +165,8 @@ class _AravisCamera:
             step = max(1, self._call(f"{axis} increment", increment))
             if not lo <= value <= hi or (value - lo) % step:
                 raise CameraError(
-                    f"camera_rig.{axis} = {value}: the camera takes {lo}–{hi} px in steps of {step}"
+                    f"camera_rig.{axis} = {value}",
+                    f"the camera takes {lo}–{hi} px in steps of {step}",
                 )
         x = y = 0
         if self._call("region offsets", c.is_region_offset_available):
@@ -189,7 +191,7 @@ class _AravisCamera:
     def grab(self, timeout_s: float) -> Grab | None:
         arv, stream = self._arv, self._stream
         if stream is None:
-            raise CameraError("not started")
+            raise CameraError("acquisition", "not started")
         buffer = stream.timeout_pop_buffer(int(timeout_s * 1e6))
         if buffer is None:
             return None

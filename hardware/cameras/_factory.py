@@ -25,7 +25,7 @@ def open_camera_pair(
         return None
     if rig.source == "sim":
         if ball_at is None:
-            raise CameraError("camera_rig.source = 'sim' needs the simulated world's ball_at(t)")
+            raise CameraError("camera_rig.source = 'sim'", "needs the simulated world's ball_at(t)")
         rng = rng if rng is not None else np.random.default_rng(settings.sim.seed + 1)
         return SimulatedCameraPair(settings, rng, ball_at=ball_at, clock=clock)
     if rig.source == "opencv":

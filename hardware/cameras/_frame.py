@@ -8,13 +8,15 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import numpy.typing as npt
 
-from core.errors import JugglerError
+from core.errors import LocatedError
 
 ImageU8 = npt.NDArray[np.uint8]
 
 
-class CameraError(JugglerError, RuntimeError):
-    """A camera pair that cannot be opened or used; the message says which and why."""
+class CameraError(LocatedError, RuntimeError):
+    """A camera pair that cannot be opened or used: ``where: problem``, ``where`` the camera,
+    source or setting (a pair wraps its backend's errors, located in the camera, in its own:
+    ``camera left (camera_rig.devices[0] = 'S'): PixelFormat: ...``)."""
 
 
 @dataclass(frozen=True)
@@ -90,7 +92,7 @@ def to_mono8(image: npt.NDArray) -> ImageU8:
 
     arr = np.asarray(image)
     if arr.dtype != np.uint8:
-        raise CameraError(f"camera image: expected 8-bit pixels, got {arr.dtype}")
+        raise CameraError("camera image", f"expected 8-bit pixels, got {arr.dtype}")
     if arr.ndim == 2:
         return arr
     if arr.ndim == 3 and arr.shape[2] == 1:
@@ -98,4 +100,4 @@ def to_mono8(image: npt.NDArray) -> ImageU8:
     if arr.ndim == 3 and arr.shape[2] in (3, 4):
         code = cv2.COLOR_BGR2GRAY if arr.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
         return cv2.cvtColor(arr, code)
-    raise CameraError(f"camera image: expected (H, W) or (H, W, 3), got shape {arr.shape}")
+    raise CameraError("camera image", f"expected (H, W) or (H, W, 3), got shape {arr.shape}")

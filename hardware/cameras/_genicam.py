@@ -136,7 +136,8 @@ class GenICamCameraPair:
         self.serials = tuple(str(s) for s in rig.devices)
         if self.serials[0] == self.serials[1]:
             raise CameraError(
-                f"camera_rig.devices: both cameras have serial {self.serials[0]!r}; name two cameras"
+                "camera_rig.devices",
+                f"both cameras have serial {self.serials[0]!r}; name two cameras",
             )
         self._backend = backend if backend is not None else open_backend(rig)
         self._clock = clock
@@ -169,7 +170,7 @@ class GenICamCameraPair:
         found = self._backend.discover()
         for cam, serial in enumerate(self.serials):
             if serial not in found:
-                raise CameraError(self._not_found(cam, found))
+                raise CameraError(self._label(cam), self._not_found(found))
         opened: list[GenICamCamera] = []
         try:
             for cam in (0, 1):
@@ -239,9 +240,9 @@ class GenICamCameraPair:
     def _label(self, cam: int) -> str:
         return f"camera {NAMES[cam]} (camera_rig.devices[{cam}] = {self.serials[cam]!r})"
 
-    def _not_found(self, cam: int, found: list[str]) -> str:
+    def _not_found(self, found: list[str]) -> str:
         return (
-            f"{self._label(cam)}: no {self._backend.name} camera has this serial (found: "
+            f"no {self._backend.name} camera has this serial (found: "
             f"{', '.join(found) if found else 'none'}); check the serial, the cable and, for "
             "GigE Vision, that the camera and this PC are in one subnet"
         )
@@ -250,19 +251,19 @@ class GenICamCameraPair:
         try:
             return self._backend.open(self.serials[cam], self.rig)
         except CameraError as exc:
-            raise CameraError(f"{self._label(cam)}: {exc}") from None
+            raise CameraError(self._label(cam), str(exc)) from None
 
     def _start(self, cam: int, dev: GenICamCamera) -> None:
         try:
             dev.start()
         except CameraError as exc:
-            raise CameraError(f"{self._label(cam)}: {exc}") from None
+            raise CameraError(self._label(cam), str(exc)) from None
 
     def _reopen(self, cam: int) -> GenICamCamera | None:
         try:
             found = self._backend.discover()
             if self.serials[cam] not in found:
-                raise CameraError(self._not_found(cam, found))
+                raise CameraError(self._label(cam), self._not_found(found))
             dev = self._open(cam)
             try:
                 self._start(cam, dev)
@@ -428,9 +429,9 @@ def _harvesters_module():
     except ModuleNotFoundError as exc:
         if exc.name is not None and exc.name.split(".")[0] in ("harvesters", "genicam"):
             raise CameraError(
-                "camera_rig.genicam_backend = 'harvesters' needs the optional 'harvesters' "
-                "package: pip install 'juggler[genicam]' (and a GenTL producer .cti from the "
-                "camera vendor), or use genicam_backend = 'aravis'"
+                "camera_rig.genicam_backend = 'harvesters'",
+                "needs the optional 'harvesters' package: pip install 'juggler[genicam]' (and a "
+                "GenTL producer .cti from the camera vendor), or use genicam_backend = 'aravis'",
             ) from None
         raise
     return harvesters.core
@@ -449,11 +450,12 @@ class HarvestersBackend:
     def __init__(self, cti_file: Path | None) -> None:
         if cti_file is None:
             raise CameraError(
-                "camera_rig.genicam_backend = 'harvesters' needs camera_rig.genicam_cti_file, "
-                "the camera vendor's GenTL producer (.cti), or use genicam_backend = 'aravis'"
+                "camera_rig.genicam_backend = 'harvesters'",
+                "needs camera_rig.genicam_cti_file, the camera vendor's GenTL producer (.cti), "
+                "or use genicam_backend = 'aravis'",
             )
         if not Path(cti_file).is_file():
-            raise CameraError(f"camera_rig.genicam_cti_file = '{cti_file}': no such file")
+            raise CameraError(f"camera_rig.genicam_cti_file = '{cti_file}'", "no such file")
         module = _harvesters_module()
         self._harvester_cls = module.Harvester
         self._cti = str(cti_file)
@@ -472,16 +474,16 @@ class HarvestersBackend:
                     self._harvester.update()
                 return [str(i.serial_number) for i in self._harvester.device_info_list]
             except Exception as exc:
-                raise CameraError(f"GenTL producer {self._cti}: {exc}") from None
+                raise CameraError(f"GenTL producer {self._cti}", str(exc)) from None
 
     def open(self, serial: str, rig: CameraRigSettings) -> GenICamCamera:
         with self._lock:
             if self._harvester is None:
-                raise CameraError("not discovered yet")
+                raise CameraError("GenTL producer", "no discovery yet")
             try:
                 acquirer = self._harvester.create({"serial_number": serial})
             except Exception as exc:
-                raise CameraError(f"the GenTL producer cannot open it ({exc})") from None
+                raise CameraError("GenTL producer", f"cannot open it ({exc})") from None
             self._n_open += 1
         camera = _HarvestersCamera(acquirer, self._closed)
         try:
@@ -524,7 +526,7 @@ class _HarvestersCamera:
         try:
             getattr(self._nodes, name).value = value
         except Exception as exc:
-            raise CameraError(f"{setting}: the camera refused {name} = {value!r} ({exc})") from None
+            raise CameraError(setting, f"the camera refused {name} = {value!r} ({exc})") from None
 
     def configure(self, rig: CameraRigSettings) -> None:
         self._set("PixelFormat", "Mono8", "Mono8 (the pipeline's format)")
@@ -569,7 +571,7 @@ class _HarvestersCamera:
         try:
             self._ia.start()
         except Exception as exc:
-            raise CameraError(f"cannot start acquiring ({exc})") from None
+            raise CameraError("acquisition", f"cannot start ({exc})") from None
 
     def grab(self, timeout_s: float) -> Grab | None:
         try:
@@ -586,14 +588,14 @@ class _HarvestersCamera:
                     return Grab(frame_id, t_device, 0.0, None, f"pixel format {comp.data_format}")
                 image = np.array(comp.data, dtype=np.uint8).reshape(comp.height, comp.width)
         except Exception as exc:
-            raise CameraError(f"fetching a buffer failed ({exc})") from None
+            raise CameraError("acquisition", f"fetching a buffer failed ({exc})") from None
         return Grab(frame_id, t_device, 0.0, image)
 
     def trigger(self) -> None:
         try:
             self._nodes.TriggerSoftware.execute()
         except Exception as exc:
-            raise CameraError(f"TriggerSoftware: {exc}") from None
+            raise CameraError("TriggerSoftware", str(exc)) from None
 
     def alive(self) -> bool:
         try:

@@ -58,7 +58,7 @@ def _open_capture(source: str, open_timeout_s: float, read_timeout_s: float) -> 
     if kind == "device":
         target: int | str = int(source) if source.isdigit() else source
         if isinstance(target, str) and not os.path.exists(target):
-            raise CameraError(f"{source}: no such device (is the camera plugged in?)")
+            raise CameraError(source, "no such device (is the camera plugged in?)")
         cap = cv2.VideoCapture(target, cv2.CAP_V4L2 if os.name == "posix" else cv2.CAP_ANY)
     elif kind == "stream":
         ms = [
@@ -72,7 +72,7 @@ def _open_capture(source: str, open_timeout_s: float, read_timeout_s: float) -> 
         cap = cv2.VideoCapture(source, cv2.CAP_GSTREAMER)
     else:
         if not Path(source).is_file():
-            raise CameraError(f"{source}: no such video file")
+            raise CameraError(source, "no such video file")
         cap = cv2.VideoCapture(source)
     if not cap.isOpened():
         cap.release()
@@ -82,7 +82,7 @@ def _open_capture(source: str, open_timeout_s: float, read_timeout_s: float) -> 
             "pipeline": "this OpenCV build may lack GStreamer",
             "file": "not a video OpenCV can read",
         }[kind]
-        raise CameraError(f"{source}: OpenCV cannot open it ({hint})")
+        raise CameraError(source, f"OpenCV cannot open it ({hint})")
     return cap
 
 
@@ -134,7 +134,7 @@ class OpenCvCameraPair:
         kinds = {source_kind(s) == "file" for s in self.sources}
         if len(kinds) != 1:
             raise CameraError(
-                "camera_rig.devices: a mix of a video file and a live source cannot be paired"
+                "camera_rig.devices", "a mix of a video file and a live source cannot be paired"
             )
         self._is_file = kinds == {True}
         self._embedded = rig.embedded_counter and not self._is_file
@@ -236,7 +236,7 @@ class OpenCvCameraPair:
         try:
             cap = _open_capture(source, rig.open_timeout_s, max(0.25, 10.0 / self.rate_hz))
         except CameraError as exc:
-            raise CameraError(f"{self._label(cam)}: {exc}") from None
+            raise CameraError(self._label(cam), str(exc)) from None
         if source_kind(source) == "device":
             _configure_device(cap, rig, NAMES[cam])
         return cap
@@ -244,12 +244,13 @@ class OpenCvCameraPair:
     def _check_first_frame(self, cam: int, cap: cv2.VideoCapture) -> None:
         ok, image = cap.read()
         if not ok or image is None:
-            raise CameraError(f"{self._label(cam)}: opened, but no frame came")
+            raise CameraError(self._label(cam), "opened, but no frame came")
         h, w = image.shape[:2]
         if (w, h) != (self.rig.width, self.rig.height):
             raise CameraError(
-                f"{self._label(cam)}: delivers {w}×{h} images, camera_rig.width/height say "
-                f"{self.rig.width}×{self.rig.height}"
+                self._label(cam),
+                f"delivers {w}×{h} images, camera_rig.width/height say "
+                f"{self.rig.width}×{self.rig.height}",
             )
 
     # -- reading ------------------------------------------------------------------------------

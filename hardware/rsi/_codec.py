@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from core.errors import JugglerError
+from core.errors import LocatedError
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -39,8 +39,8 @@ KUKA_AXIS_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, 1.0, -1.0])
 """KUKA axis value = sign · DH joint angle (A1, A4, A6 turn mathematically negative)."""
 
 
-class RsiProtocolError(JugglerError, ValueError):
-    """A datagram that is not a usable RSI message; the message says what is wrong."""
+class RsiProtocolError(LocatedError, ValueError):
+    """A datagram that is not a usable RSI message: ``<element>: problem``."""
 
 
 @dataclass(frozen=True)
@@ -91,28 +91,28 @@ def joints_from_kuka_deg(axes_deg: FloatArray) -> FloatArray:
 
 def _check_safe(data: bytes, what: str) -> str:
     if not isinstance(data, (bytes, bytearray, memoryview)):
-        raise RsiProtocolError(f"{what}: expected bytes, got {type(data).__name__}")
+        raise RsiProtocolError(what, f"expected bytes, got {type(data).__name__}")
     data = bytes(data)
     if len(data) > MAX_DATAGRAM_BYTES:
         raise RsiProtocolError(
-            f"{what}: datagram of {len(data)} bytes exceeds the {MAX_DATAGRAM_BYTES}-byte limit"
+            what, f"datagram of {len(data)} bytes exceeds the {MAX_DATAGRAM_BYTES}-byte limit"
         )
     if not data.strip():
-        raise RsiProtocolError(f"{what}: empty datagram")
+        raise RsiProtocolError(what, "empty datagram")
     body = data.lstrip()
     if body.startswith(b"<?xml"):
         end = body.find(b"?>")
         if end < 0:
-            raise RsiProtocolError(f"{what}: unterminated XML declaration")
+            raise RsiProtocolError(what, "unterminated XML declaration")
         body = body[end + 2 :]
     if b"<!" in body:
-        raise RsiProtocolError(f"{what}: DOCTYPE, entity, CDATA or comment not allowed")
+        raise RsiProtocolError(what, "DOCTYPE, entity, CDATA or comment not allowed")
     if b"<?" in body:
-        raise RsiProtocolError(f"{what}: processing instruction not allowed")
+        raise RsiProtocolError(what, "processing instruction not allowed")
     try:
         return body.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise RsiProtocolError(f"{what}: not UTF-8 ({exc.reason} at byte {exc.start})") from None
+        raise RsiProtocolError(what, f"not UTF-8 ({exc.reason} at byte {exc.start})") from None
 
 
 def _parse_root(data: bytes, tag: str) -> ET.Element:
@@ -120,16 +120,16 @@ def _parse_root(data: bytes, tag: str) -> ET.Element:
     try:
         root = ET.fromstring(text)
     except ET.ParseError as exc:
-        raise RsiProtocolError(f"<{tag}>: malformed XML ({exc})") from None
+        raise RsiProtocolError(f"<{tag}>", f"malformed XML ({exc})") from None
     if root.tag != tag:
-        raise RsiProtocolError(f"expected root element <{tag}>, got <{root.tag[:40]}>")
+        raise RsiProtocolError(f"<{tag}>", f"expected root element <{tag}>, got <{root.tag[:40]}>")
     return root
 
 
 def _number(el: ET.Element, key: str) -> float:
     raw = el.get(key)
     if raw is None:
-        raise RsiProtocolError(f"<{el.tag}>: attribute {key} missing")
+        raise RsiProtocolError(f"<{el.tag}>", f"attribute {key} missing")
     # float() alone would also take "nan", "inf", "1_000" and non-ASCII digits
     try:
         if len(raw) > 32 or "_" in raw or not raw.isascii():
@@ -137,21 +137,21 @@ def _number(el: ET.Element, key: str) -> float:
         value = float(raw)
     except ValueError:
         raise RsiProtocolError(
-            f"<{el.tag}>: attribute {key}={raw[:40]!r} is not a number"
+            f"<{el.tag}>", f"attribute {key}={raw[:40]!r} is not a number"
         ) from None
     if not -1e9 < value < 1e9:  # also false for NaN
         raise RsiProtocolError(
-            f"<{el.tag}>: attribute {key}={raw[:40]!r} is not a finite number within ±1e9"
+            f"<{el.tag}>", f"attribute {key}={raw[:40]!r} is not a finite number within ±1e9"
         )
     return value
 
 
-def _integer(raw: str | None, what: str, upper: int) -> int:
+def _integer(raw: str | None, where: str, what: str, upper: int) -> int:
     if raw is None:
-        raise RsiProtocolError(f"{what} missing")
+        raise RsiProtocolError(where, f"{what} missing")
     b = raw.strip().encode("utf-8", "replace")
     if not _INTEGER.match(b) or int(b) > upper:
-        raise RsiProtocolError(f"{what} {raw[:40]!r} is not an integer in [0, {upper}]")
+        raise RsiProtocolError(where, f"{what} {raw[:40]!r} is not an integer in [0, {upper}]")
     return int(b)
 
 
@@ -159,9 +159,9 @@ def _children(root: ET.Element) -> dict[str, ET.Element]:
     seen: dict[str, ET.Element] = {}
     for child in root:
         if len(child) and child.tag in _LEAVES:
-            raise RsiProtocolError(f"<{root.tag}>: <{child.tag}> must not have children")
+            raise RsiProtocolError(f"<{root.tag}>", f"<{child.tag}> must not have children")
         if child.tag in seen:
-            raise RsiProtocolError(f"<{root.tag}>: duplicate <{child.tag[:40]}>")
+            raise RsiProtocolError(f"<{root.tag}>", f"duplicate <{child.tag[:40]}>")
         seen[child.tag] = child
     return seen
 
@@ -175,8 +175,8 @@ def _vector(el: ET.Element | None, keys: tuple[str, ...]) -> FloatArray | None:
 def _ipoc(children: dict[str, ET.Element], tag: str) -> int:
     el = children.get("IPOC")
     if el is None:
-        raise RsiProtocolError(f"<{tag}>: <IPOC> missing")
-    return _integer(el.text, f"<{tag}>: <IPOC>", IPOC_MAX)
+        raise RsiProtocolError(f"<{tag}>", "<IPOC> missing")
+    return _integer(el.text, f"<{tag}>", "<IPOC>", IPOC_MAX)
 
 
 def parse_rob(data: bytes) -> RobFrame:
@@ -191,11 +191,15 @@ def parse_rob(data: bytes) -> RobFrame:
         aipos = _vector(ch.get("AIPos"), _AXIS_KEYS)
         aspos = _vector(ch.get("ASPos"), _AXIS_KEYS)
         delay_el = ch.get("Delay")
-        delay = None if delay_el is None else _integer(delay_el.get("D"), "<Delay D>", IPOC_MAX)
+        delay = (
+            None
+            if delay_el is None
+            else _integer(delay_el.get("D"), "<Delay>", "attribute D", IPOC_MAX)
+        )
     except RsiProtocolError:
         raise
     except Exception as exc:  # the contract: nothing else escapes, whatever the bytes were
-        raise RsiProtocolError(f"<Rob>: unreadable datagram ({type(exc).__name__})") from None
+        raise RsiProtocolError("<Rob>", f"unreadable datagram ({type(exc).__name__})") from None
     return RobFrame(
         ipoc=ipoc,
         robot_type=robot_type,
@@ -221,7 +225,7 @@ def parse_sen(data: bytes) -> SenFrame:
     except RsiProtocolError:
         raise
     except Exception as exc:
-        raise RsiProtocolError(f"<Sen>: unreadable datagram ({type(exc).__name__})") from None
+        raise RsiProtocolError("<Sen>", f"unreadable datagram ({type(exc).__name__})") from None
     return SenFrame(
         ipoc,
         sen_type,
