@@ -1,11 +1,17 @@
+"""Fixtures and helpers the tests share: seeded generators, the flight model, free ports, a
+ready simulated rig, a recorded batch run."""
+
 import socket
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from app.batch import BatchSim
+from app.recording.writer import Recorder
 from core.physics import FlightModel
-from core.settings import Settings
+from core.settings import RecordingSettings, Settings
 
 
 @pytest.fixture
@@ -56,3 +62,26 @@ def make_ready(runtime, timeout: float = 15.0) -> None:
         if runtime.mode.value == "disarmed" and any("from home" in b for b in blockers):
             runtime.home()
     assert blockers == (), blockers
+
+
+def record_batch_run(folder: Path, seed: int, until_s: float, label: str) -> Recorder:
+    """One throw on the batch simulator, armed at the start, recorded by the real recorder
+    into ``folder`` as one finished run (``label`` in its metadata); the recorder, stopped,
+    for its statistics."""
+    settings = Settings()
+    rec = Recorder(RecordingSettings(dir=folder), settings)
+    rec.start()
+    try:
+        rec.begin_run({"test": label})
+        sim = BatchSim(settings, seed=seed, recorder=rec)
+        try:
+            sim.loop.arm(sim.t)
+            sim.run_until(0.5)
+            sim.throw()
+            sim.run_until(until_s)
+        finally:
+            sim.close()
+        rec.end_run()
+    finally:
+        rec.stop()
+    return rec

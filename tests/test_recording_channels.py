@@ -19,11 +19,10 @@ from app.recording.channels import RECORDED_CHANNELS, SCHEMAS, schema_name
 from app.recording.layout import PART_SUFFIX
 from app.recording.reader import load_recording, measurements_by_throw
 from app.recording.store import RecordingStore
-from app.recording.writer import Recorder
 from core.errors import JugglerError
 from core.events import THROW_EVENTS
-from core.settings import RecordingSettings, Settings
 
+from .conftest import record_batch_run
 from .test_recorder import make_recorder, run_messages
 
 # written by the recorder of commit 073c4e6 (before app/recording/; tests/data/README.md)
@@ -47,24 +46,7 @@ def test_each_channels_schema_is_derived_from_its_type_and_is_valid_json_schema(
 
 
 def test_what_the_batch_loop_records_fits_its_types_and_reads_back(tmp_path):
-    from app.batch import BatchSim
-
-    settings = Settings()
-    rec = Recorder(RecordingSettings(dir=tmp_path), settings)
-    rec.start()
-    try:
-        rec.begin_run({"test": "channels"})
-        sim = BatchSim(settings, seed=2, recorder=rec)
-        try:
-            sim.loop.arm(sim.t)
-            sim.run_until(0.5)
-            sim.throw()
-            sim.run_until(1.6)
-        finally:
-            sim.close()
-        rec.end_run()
-    finally:
-        rec.stop()
+    rec = record_batch_run(tmp_path, seed=2, until_s=1.6, label="channels")
     assert rec.stats.invalid == rec.stats.rejected == 0
     (path,) = tmp_path.glob("*.mcap")
     embedded = _schemas_in(path)

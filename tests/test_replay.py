@@ -17,6 +17,8 @@ from core.prediction import ImpactPrediction, bounce_prior, make_predictor, meas
 from core.settings import RecordingSettings, Settings
 from core.throws import sample_throw
 
+from .conftest import record_batch_run
+
 THROWS = 3
 RECORDED_AND_DERIVED = {**RECORDED_CHANNELS, **DERIVED_CHANNELS}
 
@@ -273,26 +275,10 @@ def test_bad_inputs_exit_2_with_a_message_naming_the_problem(tmp_path, capsys, r
 
 def test_a_simulated_throw_records_replays_and_exports(tmp_path):
     """The closed loop on the batch simulator, recorded by the real recorder."""
-    from app.batch import BatchSim
     from app.recording.reader import load_recording
     from app.recording.store import RecordingStore
 
-    settings = Settings()
-    rec = Recorder(RecordingSettings(dir=tmp_path / "rec"), settings)
-    rec.start()
-    try:
-        rec.begin_run({"test": "batch"})
-        sim = BatchSim(settings, seed=1, recorder=rec)
-        try:
-            sim.loop.arm(sim.t)
-            sim.run_until(0.5)
-            sim.throw()
-            sim.run_until(3.0)
-        finally:
-            sim.close()
-        rec.end_run()
-    finally:
-        rec.stop()
+    rec = record_batch_run(tmp_path / "rec", seed=1, until_s=3.0, label="batch")
     assert rec.stats.dropped == rec.stats.invalid == rec.stats.rejected == 0
     store = RecordingStore(tmp_path / "rec")
     (info,) = store.list()
