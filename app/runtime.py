@@ -38,14 +38,17 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
-from core import Settings, Throw, abc_to_matrix
 from core.control import MoveScript, calibration_poses, home_script, step_script, tour_script
+from core.frames import abc_to_matrix
 from core.kinematics import analyse_strokes
 from core.prediction import ImpactPrediction
 from core.safety import RacketSetpoint
+from core.settings import Settings
+from core.throws import Throw
 from core.vision import StereoMeasurement, StereoPipeline
 from hardware.cameras import CameraError
-from hardware.rsi import HOLD_S, DeadTimeResult, RsiCycle, check_stroke, deadtime_result
+from hardware.rsi import RsiCycle
+from hardware.rsi.experiment import HOLD_S, DeadTimeResult, check_stroke, deadtime_result
 
 from .calibration import settings_with_calibration
 from .clock import WallClock
@@ -220,9 +223,10 @@ class Runtime:
             self._robot_feed = None
             busy = exc.errno == errno.EADDRINUSE
             raise DeviceError(
-                f"RSI: cannot listen on {rsi.listen_host}:{rsi.listen_port} (UDP): "
+                "RSI",
+                f"cannot listen on {rsi.listen_host}:{rsi.listen_port} (UDP): "
                 + ("the port is in use (another juggler serve?)" if busy else str(exc.strerror))
-                + "; set robot.rsi.listen_port (0 = any free port) and the controller's PORT"
+                + "; set robot.rsi.listen_port (0 = any free port) and the controller's PORT",
             ) from None
         try:
             if self.sim is not None:
@@ -231,7 +235,7 @@ class Runtime:
                 self.cameras.start()
         except CameraError as exc:
             self._stop_devices()
-            raise DeviceError(f"cameras: {exc}") from None
+            raise DeviceError("cameras", str(exc)) from None
         if self.recorder is not None:
             self.recorder.start()
         # Everything built so far (modules, compiled kernels, settings, devices) lives as long
