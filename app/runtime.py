@@ -192,6 +192,7 @@ class Runtime:
         self._estop_t: float | None = None
         self._state = SystemState(rig=settings.rig)
         self._snapped: tuple[Mode, str] | None = None  # mode and reason of the last snapshot
+        self._ticked_t = -math.inf  # when the loop last ticked without a frame, runtime clock
         self._rsi = RsiHealth()
         self._cams = CameraHealth(source=settings.camera_rig.source)
         self._blockers: tuple[str, ...] = ("starting",)
@@ -775,7 +776,11 @@ class Runtime:
             # limits the step per cycle), and right at each stroke command
             wait = self._cycle_s if loop.moving else IDLE_WAIT_S
             if change is not None:
-                wait = min(wait, max(0.0, change - now))
+                # a set-point that changes continuously (a move's ramp: ``change`` is now) is
+                # recomputed every half RSI cycle: the link sends the newest once a cycle,
+                # and recomputing it back to back starved the simulated devices of the GIL
+                due = change if change > now else self._ticked_t + 0.5 * self._cycle_s
+                wait = min(wait, max(0.0, due - now))
             if cameras is not None:
                 frame = cameras.read(wait)
             else:
@@ -809,6 +814,7 @@ class Runtime:
                             self._moves.see(frame.t_trigger, loop.measurement, pose)
                     else:
                         loop.tick(now)
+                        self._ticked_t = now
                     self._check_devices(now)
                     if (
                         frame is not None

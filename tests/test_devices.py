@@ -328,10 +328,18 @@ def test_the_robot_camera_tour_finds_the_cameras_world_pose():
         assert rt.wait_ready(10.0) == ()
         with pytest.raises(TransitionRefused, match="put a ball"):
             rt.robot_camera_tour(ball_placed=False)
+        ticks = []  # the loop's ticks without a frame
+        tick = rt.loop.tick
+        rt.loop.tick = lambda t: ticks.append(t) or tick(t)
+        cycles = rt.link.stats.cycles
         T, left, right = rt.robot_camera_tour(ball_placed=True, grid=(2, 2, 2))
+        cycles = rt.link.stats.cycles - cycles
         assert rt.state().mode is Mode.DISARMED
     finally:
         rt.stop()
+    # the ramps change the set-point continuously: recomputed every half RSI cycle, never
+    # back to back (which took the GIL from the simulated devices: "robot silent")
+    assert cycles > 100 and len(ticks) <= 3 * cycles, (len(ticks), cycles)
     assert len(T) == 8 and left.shape == right.shape == (8, 2)
     truth = current_calibration(settings)
     calib, summary = calibrate_robot_samples(truth, RobotSamples(T, left, right), 0.02)
