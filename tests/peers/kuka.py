@@ -317,6 +317,9 @@ def run_clocked(
                 keep = sorted(sent_at)[-1024:]
                 sent_at = {k: sent_at[k] for k in keep}
                 replied = {k for k in replied if k in sent_at}
+        else:  # the run's time is up: the last cycle, too, may have passed without its reply
+            if awaiting is not None:
+                not_in_time += 1
     finally:
         sock.close()
         summary.missing = not_in_time - summary.late
