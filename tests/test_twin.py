@@ -163,11 +163,21 @@ def test_the_twin_throws_and_the_runtime_catches(rig):
     def results() -> list:
         return httpx.get(f"{rig['twin']}/twin/status", timeout=5.0).json()["results"]
 
-    for n in (1, 2):  # two throws, each once the last is over (caught by hand or fell)
+    accepted = 0
+    for _ in (1, 2):  # two throws, each once the last is over (caught by hand or fell)
         r = httpx.post(f"{rig['twin']}/twin/throw", timeout=5.0)
         assert r.status_code == 200, r.text
-        assert httpx.post(f"{rig['twin']}/twin/throw", timeout=5.0).status_code == 409
-        assert _wait(lambda n=n: len(results()) >= n, 30, step=0.25), results()
+        accepted += 1
+        second = httpx.post(f"{rig['twin']}/twin/throw", timeout=5.0)
+        if second.status_code == 200:
+            # handled only after that ball was over (a short flight on a busy machine): a
+            # throw like any other, never one beside a ball in play
+            assert len(results()) >= accepted, results()
+            accepted += 1
+        else:
+            assert second.status_code == 409, second.text
+        assert _wait(lambda n=accepted: len(results()) >= n, 30, step=0.25), results()
+    rig["throws"] = accepted  # what the twin's report must count
     status = httpx.get(f"{rig['twin']}/twin/status", timeout=5.0).json()
     assert status, httpx.get(f"{rig['twin']}/twin/status").json()
     # the twin counts: at least one of the two throws caught (the first catch of a throw, the
@@ -211,7 +221,7 @@ def test_a_pulled_rsi_cable_faults_and_a_reset_recovers(rig):
 def test_the_twin_reports_what_happened(rig):
     _stop(rig["twin_proc"])
     report = json.loads(rig["report"].read_text())
-    assert report["throws"] == 2 and report["caught"] >= 1
+    assert report["throws"] == rig.get("throws", 2) and report["caught"] >= 1
     assert report["rsi"]["cycles"] > 0 and report["link_up_s"] is not None
     # the only stop was the pulled cable's RSITimeout
     assert report["rsi"]["stops"] >= 1 and "RSITimeout" in report["rsi"]["stop_reasons"][-1]
