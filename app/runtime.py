@@ -37,6 +37,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
+from numba.core import event as numba_event
 
 from core.control import MoveScript, calibration_poses, home_script, step_script, tour_script
 from core.frames import abc_to_matrix
@@ -69,6 +70,22 @@ from .state import (
 from .throws import ThrowRecord
 
 log = logging.getLogger(__name__)
+
+
+class _LateCompiles(numba_event.Listener):
+    """Kernels compiled while the runtime runs: the warm-up missed them, and a compile holds
+    the GIL (a few hundred ms) from the loop and the simulated devices: a watchdog trip."""
+
+    def __init__(self) -> None:
+        self.names: list[str] = []
+
+    def on_start(self, event: numba_event.Event) -> None:
+        name = event.data["dispatcher"].py_func.__qualname__
+        self.names.append(name)
+        log.warning("compiling %s while running: the warm-up missed it", name)
+
+    def on_end(self, event: numba_event.Event) -> None:
+        pass
 FloatArray = npt.NDArray[np.float64]
 
 HEALTH_PERIOD_S = 0.5  # link/camera health and the arming checks are recomputed this often
@@ -199,6 +216,7 @@ class Runtime:
         self._health_t = -math.inf
         self._cycle_s = settings.robot.rsi.cycle_ms * 1e-3
         self.started_at: float | None = None
+        self.late_compiles = _LateCompiles()
 
     # -- lifecycle ------------------------------------------------------------------
     @property
@@ -244,6 +262,7 @@ class Runtime:
         # ~2k objects instead of ~175k
         gc.collect()
         gc.freeze()
+        numba_event.register("numba:compile", self.late_compiles)
         self._threads = [threading.Thread(target=self._loop_main, name="juggler-loop", daemon=True)]
         for th in self._threads:
             th.start()
@@ -270,6 +289,8 @@ class Runtime:
             th.join(timeout=5.0)
             if th.is_alive():
                 log.error("thread %s did not stop", th.name)
+        if self._threads:
+            numba_event.unregister("numba:compile", self.late_compiles)
         self._threads = []
         self._stop_devices()
         if self.recorder is not None:

@@ -344,8 +344,23 @@ def test_the_robot_camera_tour_finds_the_cameras_world_pose():
     truth = current_calibration(settings)
     calib, summary = calibrate_robot_samples(truth, RobotSamples(T, left, right), 0.02)
     assert summary["robot"]["rms_m"] < 2e-3
+    # where it matters, the work zone (corners and centre) is where the camera really sees
+    # it; the camera's own position, 3.4 m away, is less certain along the lever arm
+    z = settings.work_zone
+    x0, y0, _ = z.home_m
+    box = np.array(
+        [
+            [x0 + sx * z.half_extent_x_m, y0 + sy * z.half_extent_y_m, h, 1.0]
+            for sx in (-1, 0, 1)
+            for sy in (-1, 0, 1)
+            for h in (z.z_min_m, z.z_max_m)
+        ]
+    )
+    seen = np.linalg.solve(np.array(summary["T_world_left"]), box.T)
+    real = np.linalg.solve(truth.rig.left.T_world_cam, box.T)
+    assert np.abs(seen - real).max() < 2.5e-3
     np.testing.assert_allclose(
-        np.array(summary["T_world_left"]), truth.rig.left.T_world_cam, atol=5e-3
+        np.array(summary["T_world_left"]), truth.rig.left.T_world_cam, atol=1.5e-2
     )
 
 

@@ -72,7 +72,9 @@ class SimulatedRig:
         racket[:3, 3] = self.settings.work_zone.home_m
         world.advance_to(0.1, lambda _t: racket)
         # the arm's motion model and the path the world reads from it (their own kernels)
-        world.advance_to(0.2, SimKukaController(self.settings, np.random.default_rng(0)))
+        robot = SimKukaController(self.settings, np.random.default_rng(0))
+        world.advance_to(0.2, robot)
+        robot.racket_pose_at(0.2)  # a ball held on the racket (the robot-to-camera tour)
         self.cameras.render(0.2, world.state)
 
     def start(self, rsi_address: tuple[str, int]) -> None:
