@@ -86,6 +86,8 @@ class _LateCompiles(numba_event.Listener):
 
     def on_end(self, event: numba_event.Event) -> None:
         pass
+
+
 FloatArray = npt.NDArray[np.float64]
 
 HEALTH_PERIOD_S = 0.5  # link/camera health and the arming checks are recomputed this often

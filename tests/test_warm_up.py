@@ -22,7 +22,7 @@ def _overloads() -> dict[str, int]:
     for name, mod in list(sys.modules.items()):
         if mod is None or name.split(".")[0] not in ("app", "core", "hardware"):
             continue
-        for attr, obj in vars(mod).items():
+        for obj in list(vars(mod).values()):
             if isinstance(obj, CPUDispatcher):
                 found[f"{obj.py_func.__module__}.{obj.py_func.__qualname__}"] = len(obj.overloads)
     return found
