@@ -11,6 +11,8 @@ from the internet, and an installed wheel serves them without the source tree.
 
 from __future__ import annotations
 
+import copy
+import inspect
 import logging
 import threading
 import time
@@ -60,6 +62,7 @@ DOCS_ASSETS_URL = "/docs-assets"
 FAVICON = "/static/favicon.svg"
 
 
+_DOCUMENTS: dict[tuple[object, ...], dict[str, Any]] = {}  # see _openapi
 RECOVERY_RETRY_S = 30.0  # how often recordings waiting for free space are tried again
 
 
@@ -86,6 +89,37 @@ def recover_recordings(
         )
         if stop.wait(retry_s):
             return
+
+
+def _openapi(app: FastAPI) -> dict[str, Any]:
+    """The app's OpenAPI document. Generating it takes 0.3-0.9 s of CPU; apps built with the
+    same texts and routes (path, methods, the endpoint's code and signature, models) have the
+    same document, so a process that builds many (a test suite, in-process tools) makes it
+    once. Each app gets its own copy."""
+    from fastapi.routing import APIRoute
+
+    routes = tuple(
+        (
+            r.path,
+            tuple(sorted(r.methods)),
+            r.unique_id,
+            r.endpoint.__module__,
+            r.endpoint.__qualname__,
+            repr(inspect.signature(r.endpoint)),
+            r.response_model,
+            r.status_code,
+            tuple(r.tags),
+            repr(r.openapi_extra),
+            len(r.dependencies),
+        )
+        for r in app.routes
+        if isinstance(r, APIRoute) and r.include_in_schema
+    )
+    key = (app.title, app.version, app.summary, app.description, repr(app.router.responses), routes)
+    if key not in _DOCUMENTS:
+        _DOCUMENTS[key] = app.openapi()
+    app.openapi_schema = copy.deepcopy(_DOCUMENTS[key])
+    return app.openapi_schema
 
 
 def create_app(
@@ -194,7 +228,7 @@ def create_app(
     _add_docs(app)
     # built now, with every route in place: generating the document takes 0.1-0.3 s of CPU,
     # which the first request must not take from the real-time threads
-    rules = ApiRules(app.openapi(), BEARER_SCHEME, settings.server.max_body_bytes)
+    rules = ApiRules(_openapi(app), BEARER_SCHEME, settings.server.max_body_bytes)
     app.add_middleware(Guard, hosts=hosts, token=token, rules=rules)
     return app
 

@@ -520,3 +520,21 @@ def test_auto_throw_is_off_unless_asked_for(client):
     r = client.put("/api/sim/auto-throw", json={"on": True}, headers=AUTH)
     assert r.status_code == 200 and client.runtime.sim.auto_throw is True
     assert client.put("/api/sim/auto-throw", json={"on": True}).status_code == 401
+
+
+def test_apps_with_the_same_routes_share_the_document_but_each_has_its_own_copy(tmp_path):
+    """The OpenAPI document is built once per set of routes and texts (it takes a second):
+    a different body limit is a different document, and editing one app's leaves the
+    others' alone."""
+    s = _settings(tmp_path)
+    small = s.model_copy(update={"server": s.server.model_copy(update={"max_body_bytes": 4096})})
+    a, b = (create_app(Runtime(s), token=TOKEN, scene=False) for _ in range(2))
+    c = create_app(Runtime(small), token=TOKEN, scene=False)
+    assert a.openapi() == b.openapi() and a.openapi() is not b.openapi()
+    a.openapi()["info"]["title"] = "changed"
+    assert b.openapi()["info"]["title"] == "juggler"
+    assert "4096 bytes" in c.openapi()["info"]["description"]
+    assert "4096 bytes" not in b.openapi()["info"]["description"]
+    with TestClient(c) as client:  # the guard enforces the smaller limit it was built with
+        r = client.put("/api/params", headers=AUTH, content=b"{" + b" " * 5000 + b"}")
+        assert r.status_code == 413
