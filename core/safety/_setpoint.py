@@ -49,9 +49,9 @@ class RacketSetpoint:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, RacketSetpoint):
             return NotImplemented
-        return bool(np.array_equal(self.position, other.position)) and (self.b, self.c) == (
-            other.b,
-            other.c,
+        # plain floats: compared every RSI tick, where numpy's call costs ten times more
+        return (self.b, self.c) == (other.b, other.c) and (
+            self.position.tolist() == other.position.tolist()
         )
 
     def __hash__(self) -> int:

@@ -85,8 +85,11 @@ class StereoPipeline:
             blobs = find_blobs(image, self.config, roi_around(ref_px, self.config.roi_half_px))
         if not blobs:
             blobs = find_blobs(image, self.config)
+        if len(blobs) < 2:
+            return blobs
         if ref_px is not None:
-            blobs.sort(key=lambda b: float(np.sum((b.centre_px - ref_px) ** 2)))
+            rx, ry = float(ref_px[0]), float(ref_px[1])
+            blobs.sort(key=lambda b: (b.centre_px[0] - rx) ** 2 + (b.centre_px[1] - ry) ** 2)
         else:
             blobs.sort(key=lambda b: -b.area_px)
         return blobs[:_MAX_CANDIDATES]

@@ -110,6 +110,7 @@ class RsiResponderProcess:
         weakref.finalize(self, os.close, self._shm_fd)
         self._shared = sh.SharedBlock(self._shm_fd)
         self._control = self._shared.control
+        self._words = self._shared.control_words
         self._counters = self._shared.counters
         self._latency = self._shared.latency
         self._frames = self._shared.frames
@@ -231,17 +232,21 @@ class RsiResponderProcess:
             setpoint = solved
         if setpoint is not None and setpoint.joints is not None:
             self._last_joints = setpoint.joints
-        c = self._control
-        c["seq"] += 1.0  # odd: being written
+        w, at = self._words, sh.CONTROL_WORD
+        seq = w[at["seq"]]
+        w[at["seq"]] = seq + 1.0  # odd: being written
         if setpoint is None:
-            c["has_target"] = 0.0
+            w[at["has_target"]] = 0.0
         else:
-            c["target"] = (*setpoint.position, setpoint.b, setpoint.c)
-            c["has_target"] = 1.0
+            t = at["target"]
+            w[t], w[t + 1], w[t + 2] = setpoint.position.tolist()
+            w[t + 3], w[t + 4] = setpoint.b, setpoint.c
+            w[at["has_target"]] = 1.0
             if setpoint.joints is not None:
-                c["joints"] = setpoint.joints
-            c["has_joints"] = setpoint.joints is not None
-        c["seq"] += 1.0
+                j = at["joints"]
+                w[j : j + 6] = memoryview(setpoint.joints.tobytes()).cast("d")
+            w[at["has_joints"]] = 0.0 if setpoint.joints is None else 1.0
+        w[at["seq"]] = seq + 2.0
 
     def estop(self, reason: str) -> None:
         self._estop = reason or "e-stop"

@@ -38,6 +38,9 @@ CONTROL = np.dtype(
     align=True,
 )
 """The control block, parent → child."""
+CONTROL_WORD = {name: CONTROL.fields[name][1] // 8 for name in CONTROL.names}
+"""Each control field's first float64 word (all are float64): the parent's set-point writes
+go through ``SharedBlock.control_words``, a memoryview, at a tenth of a record field's cost."""
 
 COUNTERS = np.dtype(
     [
@@ -132,6 +135,7 @@ class SharedBlock:
             return out
 
         self.control = view(CONTROL, 1).reshape(())
+        self.control_words = memoryview(self._map)[: CONTROL.itemsize].cast("d")
         self.counters = view(COUNTERS, 1).reshape(())
         self.latency = view(np.dtype(np.float64), LATENCY_RING)
         self.frames = view(FRAME, FRAME_RING)
