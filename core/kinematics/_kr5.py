@@ -171,7 +171,8 @@ def _nearest_kernel(
             trial[j] = best_v
         if cost < best_cost:
             best_cost = cost
-            out[:] = trial
+            for j in range(6):  # not out[:] = trial: see core.vision._triangulate
+                out[j] = trial[j]
     return best_cost < np.inf
 
 

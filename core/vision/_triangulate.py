@@ -116,8 +116,12 @@ def _triangulate(xl, xr, Pl, Pr, fl, fr, iterations, p_out, cov_out):  # pragma:
             p[i] -= step
             step_norm += abs(step)
         converged = step_norm < 1e-12
-    p_out[:] = p
-    cov_out[:, :] = inv
+    # element by element: a slice assignment compiles numba's shape-error formatting (~5 s
+    # per fresh process) for a shape that cannot be wrong here
+    for i in range(3):
+        p_out[i] = p[i]
+        for j in range(3):
+            cov_out[i, j] = inv[i, j]
     return max(np.sqrt(r[0] ** 2 + r[1] ** 2), np.sqrt(r[2] ** 2 + r[3] ** 2))
 
 

@@ -82,17 +82,21 @@ def advance_ball(
     for step in range(steps):
         t_prev = t + step * hh
         t_next = t_prev + hh
-        prev[:] = s
+        for i in range(9):  # element by element, not prev[:] = s: see core.vision._triangulate
+            prev[i] = s[i]
         _rk4_step(s, s, hh, kd, km, g)
         if s[2] < r and s[5] < 0.0:
             f = (prev[2] - r) / (prev[2] - s[2])
             f = min(1.0, max(0.0, f))
-            s[:] = prev
+            for i in range(9):
+                s[i] = prev[i]
             _rk4_step(s, s, f * hh, kd, km, g)
             s[2] = r
-            event[0:6] = s[0:6]
+            for i in range(6):
+                event[i] = s[i]
             contact_impulse(s, floor_n, still, contact[2], contact[3], r, k)
-            event[6:9] = s[3:6]
+            for i in range(3):
+                event[6 + i] = s[3 + i]
             _rk4_step(s, s, (1.0 - f) * hh, kd, km, g)
             return t_next, 2
         if has_racket:
@@ -105,19 +109,23 @@ def advance_ball(
             if d_prev >= 0.0 and d_next < 0.0:
                 f = d_prev / (d_prev - d_next)
                 tc = s.copy()
-                s[:] = prev
+                for i in range(9):
+                    s[i] = prev[i]
                 _rk4_step(s, s, f * hh, kd, km, g)
                 hit_seg = _racket_at(path, m, t_prev + f * hh, seg, c, n)
                 _segment_velocity(path, m, hit_seg, u)
                 dx, dy, dz = s[0] - c[0], s[1] - c[1], s[2] - c[2]
                 along = dx * n[0] + dy * n[1] + dz * n[2]
                 lx, ly, lz = dx - along * n[0], dy - along * n[1], dz - along * n[2]
-                event[0:6] = s[0:6]
+                for i in range(6):
+                    event[i] = s[i]
                 if lx * lx + ly * ly + lz * lz <= racket_radius**2 and contact_impulse(
                     s, n, u, contact[0], contact[1], r, k
                 ):
-                    event[6:9] = s[3:6]
+                    for i in range(3):
+                        event[6 + i] = s[3 + i]
                     _rk4_step(s, s, (1.0 - f) * hh, kd, km, g)
                     return t_next, 1
-                s[:] = tc  # past the rim, or separating: no contact
+                for i in range(9):
+                    s[i] = tc[i]  # past the rim, or separating: no contact
     return t_end, 0

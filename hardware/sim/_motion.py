@@ -129,7 +129,9 @@ def track_window(history: FloatArray, written: int, t0: float, t1: float) -> Flo
         end += 1
     out = np.empty((end - start + 1, 7))
     for k in range(end - start + 1):
-        out[k] = history[(start + k) % n]
+        row = (start + k) % n
+        for j in range(7):  # not out[k] = history[row]: see core.vision._triangulate
+            out[k, j] = history[row, j]
     return out
 
 
