@@ -30,6 +30,14 @@ from hardware.cameras import (
 from hardware.rsi import build_rob
 from hardware.sim import MjpegCameraServer, SimKukaController
 
+# the simulated rig for a robot-to-camera tour: any free RSI port, no recording, no throws
+TOUR_SETTINGS = {
+    "robot.rsi.listen_port": 0,
+    "recordings.enabled": False,
+    "sim.auto_throw": False,
+    "safety.home_speed_m_s": 0.5,
+}
+
 
 def _wait(pred, timeout=5.0):
     deadline = time.monotonic() + timeout
@@ -313,15 +321,7 @@ def test_the_robot_camera_tour_finds_the_cameras_world_pose():
     and the robot's RIst only) give back the world pose the left camera really has."""
     from app.calibration import RobotSamples, calibrate_robot_samples, current_calibration
 
-    settings = load_settings(
-        None,
-        {
-            "robot.rsi.listen_port": 0,
-            "recordings.enabled": False,
-            "sim.auto_throw": False,
-            "safety.home_speed_m_s": 0.5,
-        },
-    )
+    settings = load_settings(None, TOUR_SETTINGS)
     rt = Runtime(settings)
     rt.start()
     try:

@@ -34,17 +34,9 @@ def _live_run() -> dict[str, object]:
     from app.config import load_settings
     from app.runtime import Runtime
     from app.state import Mode
+    from tests.test_devices import TOUR_SETTINGS
 
-    settings = load_settings(
-        None,
-        {
-            "robot.rsi.listen_port": 0,
-            "recordings.enabled": False,
-            "sim.auto_throw": False,
-            "safety.home_speed_m_s": 0.5,
-        },
-    )
-    rt = Runtime(settings)
+    rt = Runtime(load_settings(None, TOUR_SETTINGS))
     rt.start()
     try:
         before = _overloads()
