@@ -89,8 +89,10 @@ def test_peer_gets_every_reply_in_time_and_the_spoofer_none(kind, peer, correcti
     finally:
         responder.stop()
     assert status == 0 and out["stops"] == [] and out["bad"] == 0 and out["stale"] == 0, out
+    # the peer ran (at least half its cycles: a lock-step peer waits for each reply, and its
+    # own process gets the CPU late on a busy machine: 273 of 375 at 4 ms in one CI run)
     assert (
-        out["parsed"] + out["late"] + out["missing"] == out["sent"] > 0.8 * 1.5 / (cycle_ms * 1e-3)
+        out["parsed"] + out["late"] + out["missing"] == out["sent"] > 0.5 * 1.5 / (cycle_ms * 1e-3)
     )
     # every datagram answered, most of them in time: how many in time is the benchmark's figure
     # (`juggler bench --section rsi`), never a timed test's (the peer here runs at the default

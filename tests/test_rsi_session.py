@@ -75,6 +75,29 @@ def test_meter_learns_a_clocked_controllers_cycle_and_counts_gaps_in_its_step():
     assert "IPOC rises by 4 ms" in m.mismatch and "cycle_ms is 12" in m.mismatch
 
 
+def test_a_burst_of_lost_datagrams_is_gaps_never_a_longer_cycle():
+    """Every other datagram lost for a while (rises of 24 twice in a row, and more) leaves the
+    12 ms step as it was: no "set robot.rsi.cycle_ms = 24" refusal for the operator."""
+    m = CycleMeter(12)
+    ipoc = 5000
+    during = []
+    for k in range(200):
+        m.arrival(k * 0.012)
+        m.ipoc(ipoc)
+        ipoc += 24 if 60 <= k < 90 else 12
+        if 60 < k < 90:
+            during.append((m.ipoc_step, m.mismatch))
+    assert set(during) == {(12, None)}  # the arm check may come at any moment
+    assert m.ipoc_step == 12 and m.mismatch is None
+    assert m.gaps_total == 30
+    # a controller whose first datagrams came with losses learns its step when it shows
+    m = CycleMeter(12)
+    for k, ipoc in enumerate([100, 124, 148, 172, 184, 196, 208]):
+        m.arrival(k * 0.012)
+        m.ipoc(ipoc)
+    assert m.ipoc_step == 12
+
+
 def test_meter_takes_a_lock_step_peers_ipoc_plus_one_as_its_step():
     m = CycleMeter(4)
     for k in range(100):

@@ -256,6 +256,7 @@ def test_a_live_run_records_every_rsi_cycle_and_the_racket_tf(tmp_path, responde
         _wait(lambda: rt.sim.world.racket_hits >= 1, timeout=4.0)
         rt.disarm()
         stats = rt.recorder.stats
+        overruns = rt.sim.robot.stats.overruns
     finally:
         rt.stop()
     assert stats.invalid == stats.dropped == stats.rejected == 0, stats.last_invalid
@@ -276,8 +277,10 @@ def test_a_live_run_records_every_rsi_cycle_and_the_racket_tf(tmp_path, responde
     # every cycle answered while armed, once, in order, on the run's clock
     ipoc = np.array([p["ipoc"] for _, p in rsi])
     assert np.all(np.diff(ipoc) > 0) and np.all(np.diff(ipoc) % cycle_ms == 0)
+    # the IPOC steps over ticks the simulated controller's thread overslept (a busy machine),
+    # as a real controller's over lost datagrams: those were never sent, so never answered
     span = (ipoc[-1] - ipoc[0]) // cycle_ms + 1
-    assert len(rsi) >= 0.9 * span and len(rsi) * cycle_ms * 1e-3 > 0.4
+    assert len(rsi) >= 0.9 * (span - overruns) and len(rsi) * cycle_ms * 1e-3 > 0.4
     log_s = np.array([t for t, _ in rsi]) / 1e9
     assert modes[0] / 1e9 - 0.1 <= log_s[0] and log_s[-1] <= modes[-1] / 1e9 + 0.1
     assert np.all(np.diff(log_s) > 0)

@@ -129,7 +129,13 @@ class CycleMeter:
         if last is None:
             return
         delta = ipoc - last
-        if delta > 0 and delta == self._last_delta:
+        # the step is the smallest rise seen twice in a row: datagrams lost (or a controller
+        # thread that overslept) make rises of a multiple of it, in bursts, never a smaller one
+        if (
+            delta > 0
+            and delta == self._last_delta
+            and (self.ipoc_step is None or delta < self.ipoc_step)
+        ):
             self.ipoc_step = delta
         elif self.ipoc_step is not None and delta != self.ipoc_step:
             self.gaps_total += 1
