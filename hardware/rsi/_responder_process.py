@@ -244,7 +244,7 @@ class RsiResponderProcess:
             w[at["has_target"]] = 1.0
             if setpoint.joints is not None:
                 j = at["joints"]
-                w[j : j + 6] = memoryview(setpoint.joints.tobytes()).cast("d")
+                w[j], w[j + 1], w[j + 2], w[j + 3], w[j + 4], w[j + 5] = setpoint.joints.tolist()
             w[at["has_joints"]] = 0.0 if setpoint.joints is None else 1.0
         w[at["seq"]] = seq + 2.0
 

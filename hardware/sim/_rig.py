@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 
 # wall-clock period of the world thread: each camera trigger advances the world to its own
 # time, so the thread only carries it on between frames (floor, hits, automatic throws);
-# waking at 500 Hz took 4x the CPU (0.6 s → 2.9 s in 40 s) from the runtime's interpreter
+# waking at 500 Hz took 4x the CPU (2.9 s against 0.6 s in 40 s) from the runtime's interpreter
 WORLD_STEP_S = 0.008
 # The world thread stays this many camera periods behind the clock, so a camera trigger that
 # wakes a little late still finds the world before its trigger time and sees the ball where
