@@ -9,7 +9,7 @@ import logging
 import sys
 
 from .commands import bench, calibrate, evaluate, export, predict, replay, serve, tune, twin
-from .config import SettingsError
+from .config import LOG_FORMAT, SettingsError
 
 COMMANDS = [serve, twin, bench, evaluate, tune, predict, replay, export, calibrate]  # --help order
 
@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        format=LOG_FORMAT,
     )
     try:
         return int(args.handler(args) or 0)

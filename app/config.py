@@ -18,6 +18,7 @@ from pydantic import ValidationError
 from core.errors import LocatedError
 from core.settings import Settings
 
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"  # every juggler process's
 ENV_PREFIX = "JUGGLER_"
 # Short aliases for the variables operators use most; everything else is
 # JUGGLER_<SECTION>__<FIELD>[__<FIELD>...], e.g. JUGGLER_ROBOT__RSI__CYCLE_MS=4.

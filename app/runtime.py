@@ -98,6 +98,10 @@ MOVE_TEST_HOLD_S = 0.6
 # frame, on a mode change, and otherwise at least this often: between frames the loop also
 # wakes on each RSI cycle, and a snapshot there would only repeat the last one
 SNAPSHOT_PERIOD_S = 1.0 / 30.0
+STOPPED_SESSION = (
+    "robot link: RSI stopped on the e-stop; restart the RSI program on the controller (waiting "
+    "for the first datagram of its new session)"
+)
 THROW_UNSEEN_S = 3.0  # a simulated throw not tracked this long is over: never seen
 TOUR_HOLD_S = 1.0  # the robot-to-camera tour stands this long at each pose ...
 TOUR_SETTLE_S = 0.4  # ... and looks at the ball after this long (the arm and ball settled)
@@ -209,6 +213,9 @@ class Runtime:
         self._link_armed = False  # what the link was last told (set_armed)
         self._moves: _MoveRecording | None = None
         self._estop_t: float | None = None
+        # the e-stop's Error: EStr stopped the controller's RSI session: cycles up to the
+        # reset that followed are that session's, never a link up (a restarted RSI's are)
+        self._stopped_session_t: float | None = None
         self._state = SystemState(rig=settings.rig)
         self._snapped: tuple[Mode, str] | None = None  # mode and reason of the last snapshot
         self._ticked_t = -math.inf  # when the loop last ticked without a frame, runtime clock
@@ -396,6 +403,8 @@ class Runtime:
                 break
             time.sleep(self._cycle_s / 4)
         with self._lock:
+            if self.loop.mode is Mode.ESTOPPED:
+                self._stopped_session_t = self.now()
             self.loop.reset(self.now())
             self.link.clear_estop()
             self._foreign_seen = self._foreign_count()
@@ -741,6 +750,8 @@ class Runtime:
         if robot is None:
             host, port = self.link.address
             return f"robot link down: waiting for the first RSI datagram on {host}:{port}"
+        if self._session_stopped(robot):
+            return STOPPED_SESSION
         silent = now - robot.t
         if silent > max(0.1, 10 * self._cycle_s):
             return f"robot link silent for {silent:.1f} s (RSI stopped on the controller?)"
@@ -752,6 +763,10 @@ class Runtime:
         if mismatch:
             return mismatch
         return None
+
+    def _session_stopped(self, robot: RobotReport) -> bool:
+        """Whether ``robot`` is the last word of the session an e-stop stopped."""
+        return self._stopped_session_t is not None and robot.t <= self._stopped_session_t
 
     def _arm_blockers(self, now: float) -> tuple[str, ...]:
         out: list[str] = []
@@ -931,6 +946,8 @@ class Runtime:
                 f"waiting for the first datagram on {listening} — check IP_NUMBER and PORT in "
                 "the controller's Ethernet configuration and that the RSI program runs"
             )
+        elif self._session_stopped(robot):
+            status = STOPPED_SESSION
         elif now - robot.t > max(0.1, 10 * self._cycle_s):
             status = f"no datagram for {now - robot.t:.1f} s: RSI stopped on the controller?"
         elif missing:
@@ -941,7 +958,9 @@ class Runtime:
         if mismatch:
             status += f"; {mismatch}"
         self._rsi = RsiHealth(
-            connected=robot is not None and now - robot.t < 0.5,
+            connected=(
+                robot is not None and now - robot.t < 0.5 and not self._session_stopped(robot)
+            ),
             cycle_ms=float(self.settings.robot.rsi.cycle_ms),
             cycles=st.cycles,
             late_replies=st.late_replies,

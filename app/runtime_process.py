@@ -37,6 +37,7 @@ from core.settings import Settings
 from core.throws import Throw
 
 from .calibration import settings_with_calibration
+from .config import LOG_FORMAT
 from .devices import DeviceError
 from .loop import apply_params, params_from_settings
 from .state import SystemState, TransitionRefused, TunableParams
@@ -96,8 +97,11 @@ class _Snapshots:
             self.shm.unlink()
 
 
-def _child(settings_json: str, conn: Connection, shm_name: str) -> None:
+def _child(settings_json: str, conn: Connection, shm_name: str, log_level: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the runtime in order
+    # a spawned child starts with no logging set up: the parent's level and format, so that
+    # its warnings (a late compile, a camera reopened) and infos reach the same output
+    logging.basicConfig(level=log_level, format=LOG_FORMAT)
     from hardware.rsi import raise_priority
 
     from .runtime import Runtime
@@ -213,7 +217,12 @@ class RuntimeProcess:
         parent, child = self._ctx.Pipe(duplex=True)
         self._proc = self._ctx.Process(
             target=_child,
-            args=(self._given.model_dump_json(), child, self._snapshots.shm.name),
+            args=(
+                self._given.model_dump_json(),
+                child,
+                self._snapshots.shm.name,
+                logging.getLogger().getEffectiveLevel(),
+            ),
             name="juggler-runtime",
             daemon=True,
         )

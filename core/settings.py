@@ -138,6 +138,13 @@ class CameraRigSettings(_Section):
         None, pattern=r"^[A-Za-z0-9 ]{4}$", description="OpenCV pixel format, e.g. MJPG or GREY"
     )
     open_timeout_s: float = Field(5.0, gt=0.0, le=60.0, description="opening a camera")
+    read_timeout_s: float = Field(
+        1.0,
+        ge=0.05,
+        le=60.0,
+        description="an OpenCV network stream silent this long is reconnected; a shorter "
+        "stall is ridden out (the camera watchdog faults an armed rig on its own limit)",
+    )
     genicam_backend: Literal["harvesters", "aravis"] = Field(
         "harvesters",
         description="aravis: Aravis speaks GigE Vision and USB3 Vision itself (no vendor "

@@ -160,6 +160,37 @@ def test_network_cameras_pair_by_their_counters(streams):
     assert not [t for t in threading.enumerate() if t.name.startswith("opencv-camera")]
 
 
+def test_a_stream_that_stalls_for_a_moment_is_ridden_out_not_reopened(streams, caplog):
+    """A network camera's stream that stops for 0.4 s (a busy camera server, a switch) goes
+    on where it was: reading it again is no reconnect (a reconnect, with its back-off and the
+    first frame's wait, made a short stall a silence longer than the watchdog's limit)."""
+    s, server = streams
+    rig = s.camera_rig.model_copy(update={"source": "opencv", "devices": server.urls()})
+    cams = OpenCvCameraPair(rig.devices, rig=rig)
+    pair = server.pair
+
+    class Stalled:
+        def read(self, timeout_s):
+            time.sleep(timeout_s)
+            return None
+
+    cams.start()
+    try:
+        assert _wait(lambda: cams.read(0.5) is not None)
+        caplog.set_level("WARNING", logger="hardware.cameras._opencv")
+        server.pair = Stalled()  # the encoder gets no frame: both streams stop
+        time.sleep(0.4)
+        server.pair = pair
+        t_back = time.monotonic()
+        assert _wait(lambda: cams.read(0.05) is not None, 5.0)
+        back_s = time.monotonic() - t_back
+        assert "reopening" not in caplog.text, caplog.text
+        assert cams.stats.problem is None
+        assert back_s < 1.0  # the next frame, not a reconnect's back-off
+    finally:
+        cams.stop()
+
+
 def test_a_camera_that_cannot_be_opened_names_its_setting():
     rig = Settings().camera_rig.model_copy(
         update={"source": "opencv", "devices": ("http://127.0.0.1:9/left.mjpg", "/dev/video99")}

@@ -193,11 +193,19 @@ def test_estop_stops_the_robot_and_reset_rearms_the_link():
             rt.arm()
         rt.reset()
         assert rt.state().mode is Mode.DISARMED
-        # the operator restarts RSI once the stopped session has been silent for Timeout
+        # at once after the reset: the stopped session's last cycles are no link up (armed
+        # on them, the restarted controller's first datagrams were foreign: a fault)
+        try:
+            rt.arm()
+        except TransitionRefused as exc:
+            assert "RSI stopped on the e-stop" in str(exc)
+        # the operator restarts RSI (the simulated rig's reset did)
         assert _wait(lambda: rt.sim.robot.stats.running, timeout=5.0)
-        assert rt.wait_ready(5.0) == ()
-        rt.arm()
-        assert _wait(lambda: rt.state().mode is Mode.WAITING)
+        assert rt.wait_ready(5.0) == () or rt.loop.armed
+        if not rt.loop.armed:
+            rt.arm()
+        assert _wait(lambda: rt.state().mode is Mode.WAITING), rt.loop.mode_changes[-4:]
+        assert _wait(lambda: rt.state().rsi.status == "up"), rt.state().rsi.status
     finally:
         rt.stop()
 

@@ -38,7 +38,7 @@ from ._pairing import FramePairer
 log = logging.getLogger(__name__)
 
 NAMES = ("left", "right")
-_REOPEN_S = (0.2, 0.5, 1.0, 2.0)  # back-off between reopening a lost source
+_REOPEN_S = (0.05, 0.2, 0.5, 1.0, 2.0)  # back-off between reopening a lost source
 
 
 def source_kind(source: str) -> str:
@@ -234,7 +234,9 @@ class OpenCvCameraPair:
     def _open(self, cam: int, source: str) -> cv2.VideoCapture:
         rig = self.rig
         try:
-            cap = _open_capture(source, rig.open_timeout_s, max(0.25, 10.0 / self.rate_hz))
+            # a stream that stalls for less than read_timeout_s goes on where it was: a
+            # reconnect would add its back-off and the first frame's wait to the stall
+            cap = _open_capture(source, rig.open_timeout_s, rig.read_timeout_s)
         except CameraError as exc:
             raise CameraError(self._label(cam), str(exc)) from None
         if source_kind(source) == "device":

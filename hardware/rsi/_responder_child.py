@@ -154,10 +154,11 @@ def main(argv: list[str]) -> int:
                 responder.estop(block.read_text("estr"))
             else:
                 responder.clear_estop()
-        responder.set_armed(bool(control["armed"] != 0.0))
-        if control["end_seq"] != end_seq:  # the parent checked it was disarmed
-            end_seq = float(control["end_seq"])
+        if control["end_seq"] != end_seq:  # the parent checked it was disarmed (before
+            end_seq = float(control["end_seq"])  # any arming since: the parent's order)
+            responder.set_armed(False)
             responder.end_session()
+        responder.set_armed(bool(control["armed"] != 0.0))
 
     try:
         # a parent killed outright (kill -9) never sets STOP: leave with it, freeing the port
