@@ -726,7 +726,18 @@ class Runtime:
         if moving != self._link_armed:
             self.link.set_armed(moving)
             self._link_armed = moving
-        self._state = replace(self._state, mode=self.loop.mode, mode_reason=self.loop.mode_reason)
+        # what stands in the way of arming changes with the mode (an e-stop, a reset): never
+        # the last health period's list beside the new mode
+        if self.loop.armed:
+            self._blockers = ()
+        else:
+            self._blockers = self._arm_blockers(self.now()) if self.running else ("not running",)
+        self._state = replace(
+            self._state,
+            mode=self.loop.mode,
+            mode_reason=self.loop.mode_reason,
+            arm_blockers=self._blockers,
+        )
 
     def _foreign_count(self) -> int:
         return self.link.foreign_count

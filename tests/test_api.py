@@ -100,7 +100,11 @@ def test_uploads_need_the_token(client):
 
 def test_estop_works_without_a_token_from_any_mode(client):
     assert client.post("/api/estop", json={}).json()["mode"] == "e-stopped"
+    assert "e-stopped: reset first" in client.get("/api/state").json()["arm_blockers"]
     assert client.post("/api/reset", headers=AUTH).json()["mode"] == "disarmed"
+    # the e-stop stopped RSI on the controller: arming waits for its restart (the simulated
+    # rig's reset restarts it)
+    assert _wait(lambda: not client.get("/api/state").json()["arm_blockers"], 5.0)
     assert client.post("/api/arm", headers=AUTH).json()["mode"] == "armed"
     assert client.post("/api/estop", json={}).json()["mode"] == "e-stopped"
 
