@@ -1,7 +1,11 @@
 """Fixtures and helpers the tests share: seeded generators, the flight model, free ports, a
-ready simulated rig, a recorded batch run."""
+ready simulated rig, a recorded batch run; on a fresh checkout, the numba kernels compiled
+on every core before the first test."""
 
+import os
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -12,6 +16,47 @@ from app.batch import BatchSim
 from app.recording.writer import Recorder
 from core.physics import FlightModel
 from core.settings import RecordingSettings, Settings
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# Each part compiles a share of the kernels into numba's cache, in its own process: on a fresh
+# checkout the first test that builds a runtime otherwise compiles them all on one core (~45 s
+# of the suite's time on the 2-core CI machine). What a part misses is compiled where it is
+# first needed, as without this.
+_WARM_PARTS = (
+    "from app.runtime import Runtime; from app.config import load_settings\n"
+    "rt = Runtime(load_settings(None, {'robot.rsi.listen_port': 0, 'recordings.enabled': False}))\n"
+    "rt.loop.warm_up()\n"
+    "from app.evaluation.cluster import warm_kernels; warm_kernels()",
+    "import numpy as np; from app.runtime import Runtime; from app.config import load_settings\n"
+    "from core.vision import StereoPipeline\n"
+    "s = load_settings(None, {'robot.rsi.listen_port': 0, 'recordings.enabled': False})\n"
+    "rt = Runtime(s); rt.sim.warm_up()\n"
+    "ball = np.array(s.work_zone.home_m) + [0.0, 0.0, 0.3]\n"
+    "StereoPipeline(rt.loop.rig, s.camera_rig, s.ball.radius_m).warm_up(ball)",
+)
+
+
+def _kernels_cached() -> bool:
+    if os.environ.get("NUMBA_CACHE_DIR") or os.environ.get("NUMBA_DISABLE_JIT"):
+        return True  # a cache elsewhere, or no compiling at all: nothing to do here
+    return any((ROOT / "core").glob("**/__pycache__/*.nbi"))
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    if _kernels_cached() or getattr(session.config, "workerinput", None) is not None:
+        return
+    t0 = time.monotonic()
+    parts = [
+        subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.DEVNULL)
+        for code in _WARM_PARTS
+    ]
+    codes = [p.wait() for p in parts]
+    # a failing part is no failure here: the tests that need its kernels show what is wrong
+    print(
+        f"\nnumba kernels compiled in {time.monotonic() - t0:.0f} s ({len(parts)} processes,"
+        f" exit codes {codes})"
+    )
 
 
 @pytest.fixture
