@@ -481,7 +481,9 @@ class ControlLoop:
         self._dirty = True
         self.t = max(self.t, t)
         self.watchdog.feed("camera", t)
-        self._gaps["camera"].add(t)
+        # the gaps as frames arrive, not on their trigger grid: the limit must cover how
+        # late a frame can come (a busy stream, a decoder), which the trigger times hide
+        self._gaps["camera"].add(now)
         self.measurement = m
         if self.mode is Mode.ARMED:
             self.tick(now)  # the link check that moves an armed loop to waiting

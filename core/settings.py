@@ -322,7 +322,7 @@ class SafetySettings(_Section):
         ge=0.01,
         le=10.0,
         description="sensor silence before a fault; None: derived per sensor from its period "
-        "and measured p99 gap (≥ 6 periods, ≥ 3 × the p99 gap, 0.25–1 s)",
+        "and measured p99 gap between arrivals (≥ 6 periods, ≥ 3 × the p99 gap, 0.25–1 s)",
     )
     home_tolerance_m: float = Field(
         0.03, gt=0.0, le=0.25, description="arming needs the racket this close to home"

@@ -63,6 +63,28 @@ def test_watchdog_disarms_when_camera_frames_stop():
     assert "watchdog: camera silent" in loop.mode_reason
 
 
+def test_the_derived_camera_limit_follows_how_late_frames_arrive():
+    """Frames on their 60 Hz trigger grid that arrive in bursts (a stream delivering four at
+    once every 4th period): the limit covers the arrival gaps, which the trigger times hide."""
+    settings = Settings().model_copy(
+        update={"safety": Settings().safety.model_copy(update={"watchdog_s": None})}
+    )
+    loops = []
+    for burst in (1, 8):
+        loop, _ = _armed_loop(settings)
+        for k in range(1, 900):
+            t = k / 60
+            arrival = (k // burst) * burst / 60 + 0.005  # the burst's frames come together
+            loop.on_robot(arrival)
+            loop.on_measurement(t, None, now=arrival)
+            loop.tick(arrival)
+        assert loop.armed, loop.mode_reason
+        loops.append(loop)
+    steady, bursty = (loop.watchdog_limits["camera"] for loop in loops)
+    assert steady == pytest.approx(0.25)  # the floor: six periods are 0.1 s
+    assert bursty == pytest.approx(3 * 8 / 60, rel=0.05)  # three p99 arrival gaps
+
+
 def test_watchdog_disarms_when_robot_packets_stop():
     loop, _ = _armed_loop()
     t = 0.0
