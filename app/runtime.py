@@ -280,6 +280,11 @@ class Runtime:
         """Load the compiled kernels (predictor, vision, the simulated world) before any
         thread starts: the first ball must not wait for them (seconds on a fresh checkout)."""
         self.loop.warm_up()
+        self.warm_up_devices()
+
+    def warm_up_devices(self) -> None:
+        """The devices' share of the warm-up: the simulated world and the vision pipeline
+        (the loop's own is ``loop.warm_up``); a fresh checkout's tests compile it apart."""
         if self.sim is not None:
             self.sim.warm_up()
         rig = self.settings.camera_rig
@@ -728,10 +733,7 @@ class Runtime:
             self._link_armed = moving
         # what stands in the way of arming changes with the mode (an e-stop, a reset): never
         # the last health period's list beside the new mode
-        if self.loop.armed:
-            self._blockers = ()
-        else:
-            self._blockers = self._arm_blockers(self.now()) if self.running else ("not running",)
+        self._blockers = self._current_blockers(self.now())
         self._state = replace(
             self._state,
             mode=self.loop.mode,
@@ -778,6 +780,12 @@ class Runtime:
     def _session_stopped(self, robot: RobotReport) -> bool:
         """Whether ``robot`` is the last word of the session an e-stop stopped."""
         return self._stopped_session_t is not None and robot.t <= self._stopped_session_t
+
+    def _current_blockers(self, now: float) -> tuple[str, ...]:
+        """What the published state lists against arming (nothing while armed)."""
+        if self.loop.armed:
+            return ()
+        return self._arm_blockers(now) if self.running else ("not running",)
 
     def _arm_blockers(self, now: float) -> tuple[str, ...]:
         out: list[str] = []
@@ -992,7 +1000,7 @@ class Runtime:
                 cs.fps, cs.frames, cs.desyncs, cs.dropped, self.settings.camera_rig.source,
                 cs.problem,
             )  # fmt: skip
-        self._blockers = self._arm_blockers(now) if not self.loop.armed else ()
+        self._blockers = self._current_blockers(now)
 
     def _snapshot(self, now: float) -> SystemState:
         self._health(now)

@@ -23,17 +23,13 @@ ROOT = Path(__file__).resolve().parent.parent
 # checkout the first test that builds a runtime otherwise compiles them all on one core (~45 s
 # of the suite's time on the 2-core CI machine). What a part misses is compiled where it is
 # first needed, as without this.
-_WARM_PARTS = (
+_RUNTIME = (
     "from app.runtime import Runtime; from app.config import load_settings\n"
     "rt = Runtime(load_settings(None, {'robot.rsi.listen_port': 0, 'recordings.enabled': False}))\n"
-    "rt.loop.warm_up()\n"
-    "from app.evaluation.cluster import warm_kernels; warm_kernels()",
-    "import numpy as np; from app.runtime import Runtime; from app.config import load_settings\n"
-    "from core.vision import StereoPipeline\n"
-    "s = load_settings(None, {'robot.rsi.listen_port': 0, 'recordings.enabled': False})\n"
-    "rt = Runtime(s); rt.sim.warm_up()\n"
-    "ball = np.array(s.work_zone.home_m) + [0.0, 0.0, 0.3]\n"
-    "StereoPipeline(rt.loop.rig, s.camera_rig, s.ball.radius_m).warm_up(ball)",
+)
+_WARM_PARTS = (
+    _RUNTIME + "rt.loop.warm_up()\nfrom app.evaluation.cluster import warm_kernels; warm_kernels()",
+    _RUNTIME + "rt.warm_up_devices()",
 )
 
 
