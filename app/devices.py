@@ -7,7 +7,9 @@ and — on the simulated rig only — the simulated world behind them.
 
 Either way the runtime meets the robot only through the RSI responder (UDP) and the cameras only
 through a ``CameraPair``: the simulated rig's controller is a UDP client of the same responder a
-KR C4 would talk to, and its cameras deliver frames as real ones do.
+KR C4 would talk to, and its cameras deliver frames as real ones do. The simulated rig runs in
+its own process (``hardware.sim.SimulatedRigProcess``): like real devices it spends none of
+the runtime's interpreter.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from core.errors import LocatedError
 from core.settings import Settings
 from hardware.cameras import CameraError, CameraPair, open_camera_pair
 from hardware.rsi import RsiResponder, RsiResponderProcess, open_responder
-from hardware.sim import SimulatedRig
+from hardware.sim import SimulatedRigProcess
 
 
 class DeviceError(LocatedError, RuntimeError):
@@ -31,13 +33,13 @@ class DeviceError(LocatedError, RuntimeError):
 class Devices:
     link: RsiResponder | RsiResponderProcess
     cameras: CameraPair | None
-    sim: SimulatedRig | None  # the simulated world behind the devices, on the simulated rig
+    sim: SimulatedRigProcess | None  # the simulated rig's process behind them, if simulated
 
 
 def open_devices(settings: Settings, clock: Callable[[], float]) -> Devices:
     """Build (not start) the devices ``settings`` names; ``DeviceError`` when misconfigured."""
     if settings.simulated:
-        sim = SimulatedRig(settings, clock)
+        sim = SimulatedRigProcess(settings, clock)
         return Devices(open_responder(_pinned_to_loopback(settings)), sim.cameras, sim)
     try:
         cameras = open_camera_pair(settings, clock=clock)

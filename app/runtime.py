@@ -17,8 +17,9 @@ Threads (all stopped and joined by ``stop()``, sockets closed):
   cycle while the robot is armed or moving, and at every stroke command; publishes a new
   :class:`SystemState` per iteration;
 * ``rsi-responder`` (a process or a thread, ``robot.rsi.responder``), ``recorder`` (MCAP);
-* the cameras' own threads (``opencv-camera-*``, ``genicam-*``), or on the simulated rig
-  ``sim-world``, ``sim-cameras`` and ``sim-kuka`` (see ``hardware.sim.SimulatedRig``).
+* the cameras' own threads (``opencv-camera-*``, ``genicam-*``); the simulated rig is a process
+  of its own (``hardware.sim.SimulatedRigProcess``: its world, cameras and controller threads
+  in another interpreter, frames through shared memory), as real devices are.
 
 The 3D view is not the runtime's: ``app.scene.Scene3D(settings, runtime)`` owns its thread and
 the server's lifespan starts and stops it.
@@ -403,7 +404,7 @@ class Runtime:
             robot, t_estop = self._robot, self._estop_t
             delivered = robot is not None and t_estop is not None and robot.t > t_estop
             silent = robot is None or self.now() - robot.t > 3 * self._cycle_s
-            sim_stopped = self.sim is None or not self.sim.robot.stats.running
+            sim_stopped = self.sim is None or self.sim.robot_stopped
             if (delivered or silent) and sim_stopped:
                 break
             time.sleep(self._cycle_s / 4)
@@ -1007,20 +1008,20 @@ class Runtime:
         loop = self.loop
         truth = None
         sim_faults: list[str] = []
-        if self.sim is not None:
-            ball = self.sim.snapshot().state
+        sim = None if self.sim is None else self.sim.status  # reported with each frame
+        if sim is not None:
+            ball = sim.ball.state
             if ball is not None:
                 truth = ball[:3]
                 loop.record("/truth", now, msg.Truth(p=ball[:3], v=ball[3:6], spin=ball[6:9]))
-            robot_stats = self.sim.robot.stats
-            if not robot_stats.running:
-                sim_faults.append(f"simulated controller stopped: {robot_stats.stop_reason}")
+            if not sim.robot.running:
+                sim_faults.append(f"simulated controller stopped: {sim.robot.stop_reason}")
         robot = self._robot
         pose = None if robot is None or robot.pose is None else robot.pose
         m = loop.measurement
         state = loop.juggler.predictor.state if loop.armed else None
         pred = loop.prediction if isinstance(loop.prediction, ImpactPrediction) else None
-        faults = list(self.sim.faults.names) if self.sim is not None else []
+        faults = list(sim.faults.names) if sim is not None else []
         if loop.mode in (Mode.FAULT, Mode.ESTOPPED):
             faults.append(loop.mode_reason)
         faults += sim_faults

@@ -16,6 +16,7 @@ from app.batch import BatchSim
 from app.recording.writer import Recorder
 from core.physics import FlightModel
 from core.settings import RecordingSettings, Settings
+from hardware.sim import reuse_rig_processes
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -23,13 +24,14 @@ ROOT = Path(__file__).resolve().parent.parent
 # checkout the first test that builds a runtime otherwise compiles them all on one core (~45 s
 # of the suite's time on the 2-core CI machine). What a part misses is compiled where it is
 # first needed, as without this.
-_RUNTIME = (
+_WARM_PARTS = (
+    "from app.loop import ControlLoop; from app.config import load_settings\n"
+    "ControlLoop(load_settings(None, {}), link=None).warm_up()\n"
+    "from app.evaluation.cluster import warm_kernels; warm_kernels()",
+    # the simulated rig's kernels compile in its own process, the vision's here
     "from app.runtime import Runtime; from app.config import load_settings\n"
     "rt = Runtime(load_settings(None, {'robot.rsi.listen_port': 0, 'recordings.enabled': False}))\n"
-)
-_WARM_PARTS = (
-    _RUNTIME + "rt.loop.warm_up()\nfrom app.evaluation.cluster import warm_kernels; warm_kernels()",
-    _RUNTIME + "rt.warm_up_devices()",
+    "rt.warm_up_devices()",
 )
 
 
@@ -37,6 +39,12 @@ def _kernels_cached() -> bool:
     if os.environ.get("NUMBA_CACHE_DIR") or os.environ.get("NUMBA_DISABLE_JIT"):
         return True  # a cache elsewhere, or no compiling at all: nothing to do here
     return any((ROOT / "core").glob("**/__pycache__/*.nbi"))
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # the suite builds a runtime per test: a stopped simulated rig's process (seconds of
+    # imports) serves the next test's rig, as one process may when it builds many
+    reuse_rig_processes(True)
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:

@@ -82,7 +82,7 @@ def live_recording(tmp_path_factory) -> tuple[Path, float, float]:
             time.sleep(0.01)
         rt.throw()
         deadline = time.monotonic() + 5.0
-        while rt.sim.world.racket_hits < 1 and time.monotonic() < deadline:
+        while rt.sim.snapshot().racket_hits < 1 and time.monotonic() < deadline:
             time.sleep(0.01)
         rt.disarm()
         after = time.time()

@@ -152,7 +152,7 @@ def test_live_juggle_then_stop_leaves_no_thread_or_socket():
         assert rt.state().rsi.connected or _wait(lambda: rt.state().rsi.cycles > 0)
         rt.throw()  # a seeded human throw
         assert _wait(lambda: rt.state().mode is Mode.TRACKING, timeout=3.0)
-        assert _wait(lambda: rt.sim.world.racket_hits >= 1, timeout=4.0), rt.loop.mode_changes
+        assert _wait(lambda: rt.sim.snapshot().racket_hits >= 1, timeout=4.0), rt.loop.mode_changes
         st = rt.state()
         assert st.ball is not None or st.mode is not Mode.TRACKING
         assert {"vision_p50", "predict_p50", "frame_p50"} <= set(st.latency_ms)
@@ -187,8 +187,8 @@ def test_estop_stops_the_robot_and_reset_rearms_the_link():
         assert _wait(lambda: rt.state().mode is Mode.WAITING)
         rt.estop("test e-stop")
         assert rt.state().mode is Mode.ESTOPPED
-        assert _wait(lambda: not rt.sim.robot.stats.running)  # the Error: EStr reached the robot
-        assert "Error: test e-stop" in rt.sim.robot.stats.stop_reason
+        assert _wait(lambda: not rt.sim.robot_stats.running)  # the Error: EStr reached the robot
+        assert "Error: test e-stop" in rt.sim.robot_stats.stop_reason
         with pytest.raises(TransitionRefused, match="reset first"):
             rt.arm()
         rt.reset()
@@ -200,7 +200,7 @@ def test_estop_stops_the_robot_and_reset_rearms_the_link():
         except TransitionRefused as exc:
             assert "RSI stopped on the e-stop" in str(exc)
         # the operator restarts RSI (the simulated rig's reset did)
-        assert _wait(lambda: rt.sim.robot.stats.running, timeout=5.0)
+        assert _wait(lambda: rt.sim.robot_stats.running, timeout=5.0)
         assert rt.wait_ready(5.0) == () or rt.loop.armed
         if not rt.loop.armed:
             rt.arm()
@@ -261,10 +261,10 @@ def test_a_live_run_records_every_rsi_cycle_and_the_racket_tf(tmp_path, responde
         assert _wait(lambda: rt.state().mode is Mode.WAITING)
         time.sleep(0.3)
         rt.throw()  # a seeded human throw: the racket moves to meet it
-        _wait(lambda: rt.sim.world.racket_hits >= 1, timeout=4.0)
+        _wait(lambda: rt.sim.snapshot().racket_hits >= 1, timeout=4.0)
         rt.disarm()
         stats = rt.recorder.stats
-        overruns = rt.sim.robot.stats.overruns
+        overruns = rt.sim.robot_stats.overruns
     finally:
         rt.stop()
     assert stats.invalid == stats.dropped == stats.rejected == 0, stats.last_invalid
@@ -336,10 +336,8 @@ def test_reset_after_an_axis_limit_stop_brings_the_arm_back_inside_and_ready():
     try:
         make_ready(rt)
         rt.arm()
-        robot = rt.sim.robot
-        with robot._lock:  # what the controller does when an axis reaches its software limit
-            robot._pose = robot._pose + np.array([0.0, 0.0, -0.2, 0.0, 0.0, 0.0])
-            robot._halt("axis limit: A3 at its software limit")
+        # what the controller does when an axis reaches its software limit
+        rt.sim.halt_robot("axis limit: A3 at its software limit", np.array([0.0, 0.0, -0.2]))
         deadline = time.monotonic() + 10.0
         while rt.state().mode is not Mode.FAULT and time.monotonic() < deadline:
             time.sleep(0.02)
@@ -352,6 +350,6 @@ def test_reset_after_an_axis_limit_stop_brings_the_arm_back_inside_and_ready():
         np.testing.assert_allclose(rt.state().robot_pose[:3], s.work_zone.home_m, atol=0.03)
         rt.arm()
         assert rt.state().mode in (Mode.ARMED, Mode.WAITING)
-        assert robot.stats.running
+        assert rt.sim.robot_stats.running
     finally:
         rt.stop()

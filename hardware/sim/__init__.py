@@ -7,6 +7,7 @@ from core.faults import FaultPlan, FaultSpecError, parse_faults
 
 from ._camera_stream import MjpegCameraServer
 from ._controller import CommandRecord, ControllerStats, SimKukaController
+from ._process import RigStatus, SimProcessError, SimulatedRigProcess, reuse_rig_processes
 from ._rig import SimulatedRig
 from ._world import (
     BallSnapshot,
@@ -31,7 +32,11 @@ __all__ = [
     "SampledTrack",
     "SimKukaController",
     "SimWorld",
+    "RigStatus",
+    "SimProcessError",
     "SimulatedRig",
+    "SimulatedRigProcess",
     "parse_faults",
     "racket_face_at",
+    "reuse_rig_processes",
 ]

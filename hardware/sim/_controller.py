@@ -192,6 +192,15 @@ class SimKukaController:
         reason = getattr(self, "stop_reason", None) or ""
         return reason.startswith(("axis limit", "correction limit"))
 
+    def halt(self, reason: str, jog_m: FloatArray | None = None) -> None:
+        """Stop the RSI session for ``reason`` as the controller does by itself (an axis at its
+        software limit), after moving the flange by ``jog_m`` (3,) m if given: for tests of
+        what the PC does when the robot stops on its own."""
+        with self._lock:
+            if jog_m is not None:
+                self._pose = self._pose + np.concatenate([np.asarray(jog_m, float), np.zeros(3)])
+            self._halt(reason)
+
     def _halt(self, reason: str) -> None:
         self.running = False
         self.stop_reason = reason

@@ -25,7 +25,7 @@ from core.settings import Settings
 from core.throws import Throw
 
 from ..cameras import SimulatedCameraPair
-from ._controller import SimKukaController
+from ._controller import ControllerStats, SimKukaController
 from ._world import BallSnapshot, RacketHit, SimWorld
 
 FloatArray = npt.NDArray[np.float64]
@@ -138,6 +138,16 @@ class SimulatedRig:
         self.robot.faults = plan  # udp-loss and deadtime-jitter act there
         self.faults = plan
         return plan
+
+    @property
+    def robot_stats(self) -> ControllerStats:
+        """The simulated controller's counters (its RSI session, why it stopped)."""
+        return self.robot.stats
+
+    def halt_robot(self, reason: str, jog_m: FloatArray | None = None) -> None:
+        """The controller stops its RSI session for ``reason`` (as at an axis limit), the
+        flange first moved by ``jog_m`` (3,) m: the robot stopping on its own, for tests."""
+        self.robot.halt(reason, jog_m)
 
     @property
     def robot_stopped(self) -> bool:
