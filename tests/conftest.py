@@ -64,6 +64,16 @@ def pytest_sessionstart(session: pytest.Session) -> None:
 
 
 @pytest.fixture
+def no_rig_reuse():
+    """The product's default for one test: a stopped simulated rig's process exits."""
+    reuse_rig_processes(False)
+    try:
+        yield
+    finally:
+        reuse_rig_processes(True)
+
+
+@pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(0)
 

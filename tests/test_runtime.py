@@ -139,13 +139,14 @@ def _udp_sockets() -> set[str]:
     return out
 
 
-def test_live_juggle_then_stop_leaves_no_thread_or_socket():
-    """The whole live rig: arm, throw, the ball is caught and bounced; then every thread
-    and socket is gone."""
+def test_live_juggle_then_stop_leaves_no_thread_or_socket(no_rig_reuse):
+    """The whole live rig: arm, throw, the ball is caught and bounced; then every thread,
+    socket and the simulated rig's process are gone."""
     before = {t.ident for t in threading.enumerate()}
     sockets_before = _udp_sockets()
     rt = Runtime(_settings(**{"controller.apex_height_m": 0.5}))
     _started(rt)
+    rig_process = rt.sim._proc
     try:
         rt.arm()
         assert _wait(lambda: rt.state().mode is Mode.WAITING)
@@ -163,6 +164,7 @@ def test_live_juggle_then_stop_leaves_no_thread_or_socket():
     leftover = [t for t in threading.enumerate() if t.ident not in before and t.is_alive()]
     assert not leftover, leftover
     assert _udp_sockets() <= sockets_before
+    assert rig_process.poll() is not None  # exited and reaped
 
 
 def test_busy_rsi_port_is_a_clear_error_and_leaves_nothing_running():

@@ -13,7 +13,7 @@ import pytest
 
 from app.config import load_settings
 from hardware.cameras import StereoFrame
-from hardware.sim import FaultSpecError, SimulatedRigProcess, reuse_rig_processes
+from hardware.sim import FaultSpecError, SimulatedRigProcess
 from hardware.sim._process import RING, FrameRing
 
 
@@ -104,15 +104,6 @@ def test_the_simulators_powers_are_calls_and_its_errors_come_back_as_raised(rig_
     assert rig.robot_stats.session >= 1 and not rig.robot_stopped
 
 
-@pytest.fixture
-def no_reuse():
-    reuse_rig_processes(False)
-    try:
-        yield
-    finally:
-        reuse_rig_processes(True)  # the session's default (tests/conftest.py)
-
-
 def test_a_stopped_rigs_process_serves_the_next_rig_when_reuse_is_on():
     settings = load_settings(None, {"robot.rsi.listen_port": 0, "sim.seed": 3})
     rig = SimulatedRigProcess(settings, time.monotonic)
@@ -130,7 +121,7 @@ def test_a_stopped_rigs_process_serves_the_next_rig_when_reuse_is_on():
         again.stop()
 
 
-def test_the_child_is_gone_after_stop_and_when_its_runtime_vanishes(no_reuse):
+def test_the_child_is_gone_after_stop_and_when_its_runtime_vanishes(no_rig_reuse):
     settings = load_settings(None, {"robot.rsi.listen_port": 0})
     before = set(threading.enumerate())
     rig = SimulatedRigProcess(settings, time.monotonic)

@@ -11,16 +11,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from ..frames import bc_to_normal
 from ..physics import FlightModel
-from ..prediction import ImpactPrediction
 from ..settings import Settings
 from ._contact import apply_contact
 from ._reflection import reflection_bc
+
+if TYPE_CHECKING:  # the predictors (filterpy, scipy) load with the juggler, not the contact model
+    from ..prediction import ImpactPrediction
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from core.errors import JugglerError
 from core.faults import FaultPlan
 from core.settings import Settings
 from core.throws import Throw
@@ -71,7 +72,7 @@ _HEADER = np.dtype(
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])  # the directory holding `hardware`
 
 
-class SimProcessError(RuntimeError):
+class SimProcessError(JugglerError, RuntimeError):
     """The simulated rig's process is gone or does not answer."""
 
 

@@ -16,18 +16,20 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from core.control import SHELL_INERTIA, contact_impulse
 from core.physics import FlightModel
-from core.prediction import RecordedFlight
 from core.settings import Settings
 from core.throws import Throw, sample_throw
 
 from ._contact import FLOOR_CONTACT, RACKET_CONTACT, advance_ball
+
+if TYPE_CHECKING:  # the predictors' package (filterpy, scipy): not for the rig's own process
+    from core.prediction import RecordedFlight
 
 FloatArray = npt.NDArray[np.float64]
 RacketPose = Callable[[float], FloatArray]
@@ -129,7 +131,7 @@ class SimWorld:
         """Release a ball now: a random human throw unless one is given, or a recorded
         flight (its path re-timed to appear now). Returns the release state."""
         recorded = None
-        if isinstance(throw, RecordedFlight):
+        if throw is not None and not isinstance(throw, Throw):  # a RecordedFlight
             recorded = throw.transformed(
                 throw.rotation, throw.offset, throw.time_shift + self.t - throw.t_first
             )
