@@ -279,7 +279,8 @@ class SimulatedRigProcess:
         self._running = True
 
     def stop(self) -> None:
-        """Stop the rig and its process (idempotent)."""
+        """Stop the rig and its process (idempotent); with ``reuse_rig_processes(True)`` the
+        process waits, rig-less, for this interpreter's next ``SimulatedRigProcess``."""
         if self._proc is None:
             return
         if self._running and self._proc.poll() is None:
@@ -301,7 +302,7 @@ class SimulatedRigProcess:
 
     def _release(self) -> bool:
         """Ask the child to forget its rig and wait for the next; its frame socket drained.
-        False when it cannot (it is closed then)."""
+        False when it cannot (the caller closes it then)."""
         try:
             self._call("release", timeout_s=5.0)
         except Exception as exc:  # noqa: BLE001 - any failure: the child is not reused
