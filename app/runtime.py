@@ -51,6 +51,7 @@ from core.vision import StereoMeasurement, StereoPipeline
 from hardware.cameras import CameraError
 from hardware.rsi import RsiCycle
 from hardware.rsi.experiment import HOLD_S, DeadTimeResult, check_stroke, deadtime_result
+from hardware.sim import SimulatedRigProcess
 
 from .calibration import settings_with_calibration
 from .clock import WallClock
@@ -205,6 +206,7 @@ class Runtime:
         self._params = params_from_settings(settings)
         self._pending_settings: Settings | None = None
         self._lock = threading.Lock()  # commands vs the loop thread
+        self._throw_lock = threading.Lock()  # throws vs each other
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._robot_feed = None
@@ -440,6 +442,13 @@ class Runtime:
         sim = self._simulator("throw")
         if not self.running:
             raise TransitionRefused("cannot throw: the loop is not running")
+        with self._throw_lock:  # one throw at a time; the rig's calls not under the loop's lock
+            return self._throw_locked(sim, throw)
+
+    def _throw_locked(
+        self, sim: SimulatedRigProcess, throw: Throw | None
+    ) -> tuple[Throw, int | None]:
+        ball = sim.snapshot()
         with self._lock:
             cur = self.loop.throws.current
             if cur is not None:
@@ -447,14 +456,13 @@ class Runtime:
                     f"a ball is in play (throw {cur.id}, {cur.state.value}, {cur.bounces} "
                     f"bounces): wait until GET /api/throws/{cur.id} says it is over"
                 )
-            ball = sim.snapshot()
             if ball.state is not None and ball.floor_hits == 0:
                 raise TransitionRefused("a ball is in play: wait until it has landed")
             throw_id = None
             if self.loop.mode is Mode.WAITING:
                 throw_id = self.loop.throw_id + 1
                 self.loop.throws.thrown(throw_id, self.now())
-            return sim.throw(throw), throw_id
+        return sim.throw(throw), throw_id
 
     def throw_records(self, limit: int = 50) -> list[ThrowRecord]:
         """The recent throws the armed loop followed, newest first."""
@@ -479,11 +487,11 @@ class Runtime:
     def inject_fault(self, spec: str) -> None:
         """Inject faults (SPEC Sec. 5) on the simulated rig; bad specs raise FaultSpecError."""
         sim = self._simulator("fault injection")
+        sim.inject_fault(spec)  # a call to the rig's process: not under the loop's lock
         with self._lock:
-            sim.inject_fault(spec)
             self.loop.record("/fault", self.now(), msg.Fault(fault="injected", detail=spec))
 
-    def _simulator(self, what: str):
+    def _simulator(self, what: str) -> SimulatedRigProcess:
         if self.sim is None:
             raise SimulatorOnly(
                 f"{what} exists only on the simulated rig; this runtime drives a real robot "

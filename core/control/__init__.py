@@ -27,6 +27,7 @@ def __getattr__(name: str) -> object:
         return getattr(_juggler, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
+
 __all__ = [
     "SHELL_INERTIA",
     "EventKind",

@@ -66,9 +66,7 @@ STATUS_PERIOD_S = 0.05  # the child's status between frames (cameras stalled, no
 READY_TIMEOUT_S = 300.0  # a fresh checkout compiles the world's kernels in the child first
 CALL_TIMEOUT_S = 10.0
 _MAX_MESSAGE = 1 << 20
-_HEADER = np.dtype(
-    [("seq", "<i8"), ("t", "<f8"), ("counter", "<i8"), ("c0", "<i8"), ("c1", "<i8")]
-)
+_HEADER = np.dtype([("seq", "<i8"), ("t", "<f8"), ("counter", "<i8"), ("c0", "<i8"), ("c1", "<i8")])
 _PACKAGE_ROOT = str(Path(__file__).resolve().parents[2])  # the directory holding `hardware`
 
 
