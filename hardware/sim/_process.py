@@ -2,9 +2,9 @@
 
 A real rig's world, cameras and controller spend none of the PC's interpreter: the cameras
 fill buffers from their own hardware, the controller is another computer. Embedded in the
-runtime's process, the simulated rig's threads (renderer, controller, world: about as much
-CPU as the loop itself) took the runtime's GIL from the loop at every hand-off, so the loop
-measured the simulator. ``SimulatedRigProcess`` runs ``SimulatedRig`` in a child interpreter
+runtime's process, the simulated rig's threads shared its GIL with the loop (controller,
+renderer and world: 3.4, 3.2 and 0.6 s of CPU in 35 s beside the loop's 5.3 s), which no
+real device does. ``SimulatedRigProcess`` runs ``SimulatedRig`` in a child interpreter
 (``hardware.sim._process_child``); the runtime sees:
 
 * the robot: the child's simulated KR C4 sends RSI datagrams to the runtime's responder over
@@ -23,7 +23,8 @@ Start-up: the constructor launches the child, which imports, builds and warms it
 while the runtime warms its own (``warm_up()`` waits for it); ``start()`` hands it the
 responder's address and the runtime's clock origin (``time.monotonic()`` is one clock for
 every process of the machine). The child leaves when its command socket closes, so it never
-outlives the runtime.
+outlives the runtime; with ``reuse_rig_processes(True)`` (the test suite) a stopped rig's
+child waits for the interpreter's next rig instead, until that interpreter exits.
 """
 
 from __future__ import annotations
