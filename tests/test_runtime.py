@@ -146,7 +146,7 @@ def test_live_juggle_then_stop_leaves_no_thread_or_socket(no_rig_reuse):
     sockets_before = _udp_sockets()
     rt = Runtime(_settings(**{"controller.apex_height_m": 0.5}))
     _started(rt)
-    rig_process = rt.sim._proc
+    rig_process = rt.sim._child.proc
     try:
         rt.arm()
         assert _wait(lambda: rt.state().mode is Mode.WAITING)

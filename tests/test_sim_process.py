@@ -126,7 +126,7 @@ def test_the_child_is_gone_after_stop_and_when_its_runtime_vanishes(no_rig_reuse
     before = set(threading.enumerate())
     rig = SimulatedRigProcess(settings, time.monotonic)
     rig.warm_up()
-    proc = rig._proc
+    proc = rig._child.proc
     assert proc is not None and proc.poll() is None
     rig.stop()
     assert proc.poll() is not None  # reaped, not left behind
@@ -136,8 +136,8 @@ def test_the_child_is_gone_after_stop_and_when_its_runtime_vanishes(no_rig_reuse
     # a runtime that dies without stopping closes its ends: the child leaves on its own
     rig = SimulatedRigProcess(settings, time.monotonic)
     rig.warm_up()
-    proc = rig._proc
+    proc = rig._child.proc
     assert proc is not None
-    rig._commands.close()
+    rig._child.commands.close()
     assert proc.wait(timeout=10.0) == 0
     rig.stop()

@@ -80,7 +80,6 @@ class RigStatus:
     """What the child reports with every frame and answer: ``n`` orders the reports."""
 
     n: int
-    t: float  # the rig's clock (= the runtime's) when taken
     ball: BallSnapshot
     robot: ControllerStats
     cameras: CameraPairStats
@@ -163,10 +162,11 @@ class ProcessCameraPair:
         deadline = time.monotonic() + max(timeout_s, 0.0)
         rig = self._rig
         while True:
-            sock, ring = rig._frames, rig._ring
-            if sock is None or ring is None:
+            child, ring = rig._child, rig._ring
+            if child is None or ring is None:
                 time.sleep(max(0.0, deadline - time.monotonic()))
                 return None
+            sock = child.frames
             try:
                 data = sock.recv(_MAX_MESSAGE, socket.MSG_DONTWAIT)
             except BlockingIOError:
@@ -219,13 +219,10 @@ class SimulatedRigProcess:
         self._status: RigStatus | None = None
         self._status_lock = threading.Lock()
         self._call_lock = threading.Lock()
-        self._proc: subprocess.Popen | None = None
-        self._commands: socket.socket | None = None
-        self._frames: socket.socket | None = None
+        self._child: _Child | None = None  # the process and our ends of its sockets
         self._ring: FrameRing | None = None
         self._ready = False
         self._running = False
-        self._exit: str | None = None
         self._launch()
 
     # -- lifecycle ---------------------------------------------------------------------------
@@ -245,9 +242,7 @@ class SimulatedRigProcess:
         finally:
             os.close(fd)
         self._child = child
-        self._proc, self._commands, self._frames = child.proc, child.commands, child.frames
         self._ready = False
-        self._exit = None
         self._reaper = weakref.finalize(self, child.close)
 
     def warm_up(self, timeout_s: float = READY_TIMEOUT_S) -> None:
@@ -259,7 +254,7 @@ class SimulatedRigProcess:
     def _await_ready(self, timeout_s: float) -> None:
         if self._ready:
             return
-        if self._proc is None:
+        if self._child is None:
             self._launch()
         kind, value, status = self._receive(timeout_s, "start")
         if kind != "ready":
@@ -280,9 +275,9 @@ class SimulatedRigProcess:
     def stop(self) -> None:
         """Stop the rig and its process (idempotent); with ``reuse_rig_processes(True)`` the
         process waits, rig-less, for this interpreter's next ``SimulatedRigProcess``."""
-        if self._proc is None:
+        if self._child is None:
             return
-        if self._running and self._proc.poll() is None:
+        if self._running and self._child.proc.poll() is None:
             try:
                 self._call("stop", timeout_s=5.0)
             except SimProcessError as exc:
@@ -296,7 +291,7 @@ class SimulatedRigProcess:
         ring, self._ring = self._ring, None
         if ring is not None:
             ring.close()
-        self._proc = self._commands = self._frames = None
+        self._child = None
         self._ready = False
 
     def _release(self) -> bool:
@@ -307,9 +302,9 @@ class SimulatedRigProcess:
         except Exception as exc:  # noqa: BLE001 - any failure: the child is not reused
             log.debug("simulated rig process not reused: %s", exc)
             return False
-        assert self._frames is not None
+        assert self._child is not None
         try:
-            while self._frames.recv(_MAX_MESSAGE, socket.MSG_DONTWAIT):
+            while self._child.frames.recv(_MAX_MESSAGE, socket.MSG_DONTWAIT):
                 pass  # the last session's frames, announced before its forwarder stopped
         except BlockingIOError:
             return True
@@ -323,14 +318,15 @@ class SimulatedRigProcess:
 
     @property
     def pid(self) -> int | None:
-        return None if self._proc is None else self._proc.pid
+        return None if self._child is None else self._child.proc.pid
 
     @property
     def problem(self) -> str | None:
         """Why the rig delivers nothing (its process died), else None."""
-        if self._proc is not None and self._proc.poll() is not None:
-            return f"simulated rig process exited (status {self._proc.returncode})"
-        return self._exit
+        child = self._child
+        if child is not None and child.proc.poll() is not None:
+            return f"simulated rig process exited (status {child.proc.returncode})"
+        return None
 
     # -- the simulator's powers ----------------------------------------------------------------
     @property
@@ -395,11 +391,11 @@ class SimulatedRigProcess:
 
     def _call(self, name: str, *args: Any, timeout_s: float = CALL_TIMEOUT_S) -> Any:
         with self._call_lock:
-            if self._commands is None:
+            if self._child is None:
                 raise SimProcessError(f"{name}: the simulated rig's process is not running")
             self._await_ready(READY_TIMEOUT_S)
             try:
-                self._commands.sendall(pickle.dumps((name, args)))
+                self._child.commands.sendall(pickle.dumps((name, args)))
             except OSError as exc:
                 raise SimProcessError(f"{name}: {self.problem or exc}") from None
             kind, value, status = self._receive(timeout_s, name)
@@ -409,8 +405,8 @@ class SimulatedRigProcess:
         return value
 
     def _receive(self, timeout_s: float, what: str) -> tuple[str, Any, RigStatus | None]:
-        sock = self._commands
-        assert sock is not None and self._proc is not None
+        assert self._child is not None
+        sock, proc = self._child.commands, self._child.proc
         deadline = time.monotonic() + timeout_s
         while True:
             ready, _, _ = select.select([sock], [], [], min(0.5, timeout_s))
@@ -418,10 +414,9 @@ class SimulatedRigProcess:
                 data = sock.recv(_MAX_MESSAGE)
                 if data:
                     return pickle.loads(data)
-                self._proc.wait(timeout=5.0)
-            if self._proc.poll() is not None:
-                self._exit = f"simulated rig process exited (status {self._proc.returncode})"
-                raise SimProcessError(f"{what}: {self._exit}")
+                proc.wait(timeout=5.0)
+            if proc.poll() is not None:
+                raise SimProcessError(f"{what}: {self.problem}")
             if time.monotonic() > deadline:
                 raise SimProcessError(f"{what}: no answer from the simulated rig's process")
 
@@ -547,7 +542,6 @@ class ChildServer:
         rig = self.rig
         return RigStatus(
             next(self._n),
-            self.clock.now(),
             rig.snapshot(),
             rig.robot_stats,
             rig.cameras.stats,
