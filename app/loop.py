@@ -372,15 +372,18 @@ class ControlLoop:
 
     def hint(self, t: float) -> FloatArray | None:
         """Where the ball should be at ``t`` (for the detector's ROI), from the predictor."""
-        state = self.juggler.predictor.state if self.juggler.phase is not Phase.WAITING else None
-        if state is None or self.juggler.prediction is None:
+        juggler = self.juggler
+        if juggler.phase is Phase.WAITING or juggler.prediction is None:
             return None
-        mean = state[0]
-        dt = t - getattr(self.juggler.prediction, "t_measurement", t)
+        dt = t - getattr(juggler.prediction, "t_measurement", t)
         if not 0.0 <= dt < 0.2:
             return None
-        g = self.settings.air.gravity_m_s2
-        return mean[:3] + mean[3:6] * dt - np.array([0.0, 0.0, 0.5 * g * dt * dt])
+        mean = juggler.predictor.mean
+        if mean is None:
+            return None
+        x, y, z, vx, vy, vz = mean[:6].tolist()  # plain floats: six numpy operations cost more
+        drop = 0.5 * self.settings.air.gravity_m_s2 * dt * dt
+        return np.array([x + vx * dt, y + vy * dt, z + vz * dt - drop])
 
     def on_frame(
         self, t: float, left: npt.NDArray, right: npt.NDArray, now: float | None = None

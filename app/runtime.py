@@ -1027,7 +1027,7 @@ class Runtime:
         robot = self._robot
         pose = None if robot is None or robot.pose is None else robot.pose
         m = loop.measurement
-        state = loop.juggler.predictor.state if loop.armed else None
+        estimate = loop.juggler.predictor.mean if loop.armed else None
         pred = loop.prediction if isinstance(loop.prediction, ImpactPrediction) else None
         faults = list(sim.faults.names) if sim is not None else []
         if loop.mode in (Mode.FAULT, Mode.ESTOPPED):
@@ -1041,7 +1041,7 @@ class Runtime:
             bounces=loop.juggler.bounces if loop.armed else 0,
             ball=None if m is None else m.p_world.copy(),
             ball_truth=truth,
-            estimate=None if state is None else state[0].copy(),
+            estimate=estimate,
             prediction=pred if loop.armed else None,
             setpoint=loop.setpoint.as_array(),
             racket_pose=None if pose is None else _pose_matrix(pose),

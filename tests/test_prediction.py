@@ -157,6 +157,48 @@ def test_ukf_matches_reference_implementation(settings, flights):
         assert abs(a.time - b[2]) < 1e-7
 
 
+@pytest.mark.parametrize("q_spin", [1e-4, -50.0])
+def test_ukf_frame_in_two_calls_is_its_steps(settings, flights, q_spin):
+    """The live path (``predict_gate`` + ``update_impact``) gives bit for bit what
+    ``predict``, the gate distance, ``update`` and the impact kernel give one by one; with a
+    negative process noise (``q_spin < 0``) the covariances lose their Cholesky factor and
+    both take the guarded sigma points."""
+    from core.prediction._kernels import _mahalanobis_sq3, _unscented_impact
+    from core.prediction._ukf import UnscentedFilter
+
+    model = FlightModel.from_settings(settings.ball, settings.air)
+    prior = default_prior(settings)
+    z_i, t_max = settings.controller.impact_height_m, 3.0
+    fused, steps = UnscentedFilter(model, 0.02, 0.5), UnscentedFilter(model, 0.02, 0.5)
+    q = np.eye(9) * 1e-6
+    q[6:9, 6:9] = np.eye(3) * q_spin
+    fused.Q, steps.Q = q, q.copy()
+    m = flights[1]
+    mean = prior.mean.copy()
+    mean[0:3] = m.p[0]
+    fused.set_state(mean, prior.cov)
+    steps.set_state(mean, prior.cov)
+    r = np.eye(3) * 0.0015**2
+    for i in range(1, 12):
+        z = m.p[i]
+        d2 = fused.predict_gate(1 / 60, z, r)
+        finite, status, imp_mean, imp_cov = fused.update_impact(z, r, z_i, t_max)
+        steps.predict(1 / 60)
+        d2_steps = _mahalanobis_sq3(z - steps.x[0:3], steps.P[0:3, 0:3] + r)
+        steps.update(z, r)
+        kd, km, g = model.params
+        status_s, mean_s, cov_s = _unscented_impact(
+            steps.sigmas, steps.Wm, steps.Wc, z_i, 0.02, t_max, kd, km, g
+        )
+        assert finite and d2 == d2_steps and status == status_s
+        np.testing.assert_array_equal(fused.x, steps.x)
+        np.testing.assert_array_equal(fused.P, steps.P)
+        np.testing.assert_array_equal(imp_mean, mean_s)
+        np.testing.assert_array_equal(imp_cov, cov_s)
+    if q_spin < 0:  # the guarded path was taken: the posterior has no Cholesky factor
+        assert np.min(np.linalg.eigvalsh(fused.P)) < 0
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_outliers_are_gated_and_nothing_nan_escapes(kind, settings, flights):
     m = flights[1]

@@ -179,6 +179,47 @@ def test_roi_search_and_fallback(settings: Settings) -> None:
     np.testing.assert_allclose(near.centre_px, far.centre_px, atol=1e-9)
 
 
+def test_window_pass_finds_the_blobs_opencv_finds(settings: Settings) -> None:
+    """The compiled search-window pass against OpenCV's threshold + outer contours on
+    windows of random discs, rings, frames, nested shapes, speckle and the image's edges:
+    the same blobs, figure for figure (a shape inside another's hole is no outer contour)."""
+    from core.vision._detect import _compiled_blobs, _contour_blobs
+
+    rng = np.random.default_rng(21)
+    cfg = DetectorConfig(min_area_px=1, max_area_px=1500, max_aspect=100, max_skewness=100)
+    compared = nested = 0
+    for _ in range(400):
+        img = np.zeros((120, 120), np.uint8)
+        for _ in range(rng.integers(1, 12)):
+            c = tuple(int(v) for v in rng.integers(0, 120, 2))
+            level, thick = int(rng.integers(90, 256)), int(rng.choice([-1, 1, 2, 3]))
+            if rng.random() < 0.5:
+                cv2.circle(img, c, int(rng.integers(1, 25)), level, thick)
+            else:
+                corner = (c[0] + int(rng.integers(-20, 20)), c[1] + int(rng.integers(-20, 20)))
+                cv2.rectangle(img, c, corner, level, thick)
+        if rng.random() < 0.3:
+            img[rng.random(img.shape) < 0.05] = 200
+        x0, y0 = (int(v) for v in rng.integers(-10, 80, 2))
+        x1, y1 = x0 + int(rng.integers(3, 81)), y0 + int(rng.integers(3, 81))
+        x0, y0, x1, y1 = max(0, x0), max(0, y0), min(120, x1), min(120, y1)
+        if x1 - x0 < 3 or y1 - y0 < 3:
+            continue
+        img.flags.writeable = bool(rng.random() < 0.5)  # cameras hand over read-only frames
+
+        def figures(blobs):
+            return sorted((*b.centre_px, b.area_px, b.aspect, b.skewness, b.peak_dn) for b in blobs)
+
+        ours = figures(_compiled_blobs(img, cfg, x0, y0, x1, y1))
+        theirs = figures(_contour_blobs(img, cfg, x0, y0, x1, y1))
+        assert ours == theirs, (x0, y0, x1, y1)
+        compared += 1
+        _, binary = cv2.threshold(img[y0:y1, x0:x1], cfg.threshold_dn, 255, cv2.THRESH_BINARY)
+        _, hierarchy = cv2.findContours(binary, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+        nested += hierarchy is not None and bool(np.any(hierarchy[0, :, 3] >= 0))
+    assert compared > 300 and nested > 25  # holes (and shapes in them) were among the cases
+
+
 def test_closest_to_reference_wins_when_several_remain(settings: Settings) -> None:
     cfg = DetectorConfig.from_settings(settings.camera_rig)
     pair, frame = _frame(settings, np.array([1.0, 0.0, 1.0, 0, 0, 0, 0, 0, 0]))

@@ -231,9 +231,11 @@ class Juggler:
         if self._committed:
             return
         c = self.settings.controller
+        cov = pred.cov
+        var_p = max(float(cov[0, 0]), float(cov[1, 1]), float(cov[2, 2]))
+        # the stds against the limits, squared (a negative variance is a zero std)
         converged = (
-            float(np.max(pred.position_std)) <= c.converge_pos_std_m
-            and pred.time_std <= c.converge_time_std_s
+            var_p <= c.converge_pos_std_m**2 and float(cov[6, 6]) <= c.converge_time_std_s**2
         )
         late = t >= pred.time - c.t0_s - PREPARE_S
         if not (converged or late) or pred.time <= t:
@@ -241,8 +243,8 @@ class Juggler:
         error = np.asarray(c.target_m, dtype=np.float64) - pred.position[:2]
         direction = tilted_direction(self.pid.output(error))
         first_plan = self.stroke is None
-        state = self.predictor.state
-        spin = None if state is None else state[0][6:9]
+        mean = self.predictor.mean
+        spin = None if mean is None else mean[6:9]
         self.stroke = plan_stroke(pred, direction, self.settings, spin)
         if first_plan:
             why = "converged" if converged else "time running out"

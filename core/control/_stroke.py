@@ -13,14 +13,15 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
 from ..frames import bc_to_normal
 from ..physics import FlightModel
 from ..settings import Settings
-from ._contact import apply_contact
-from ._reflection import reflection_bc
+from ._contact import SHELL_INERTIA, contact_impulse
+from ._reflection import _reflection_bc
 
 if TYPE_CHECKING:  # the predictors (filterpy, scipy) load with the juggler, not the contact model
     from ..prediction import ImpactPrediction
@@ -75,6 +76,51 @@ def peak_stroke_speed(settings: Settings) -> tuple[float, float]:
     return u, u / a
 
 
+@dataclass(frozen=True)
+class _StrokeLimits:
+    """What a stroke's plan takes from the settings alone (computed once per settings)."""
+
+    u_peak: float
+    tau_peak: float
+    v_want: float | None  # launch speed for the apex hold, None: maximum impulse
+
+
+_limits_cache: tuple[Settings, _StrokeLimits] | None = None
+
+
+def _limits(settings: Settings) -> _StrokeLimits:
+    """The settings' stroke limits; the last settings' are kept (the loop plans with one
+    settings object until it is tuned)."""
+    global _limits_cache
+    cached = _limits_cache
+    if cached is not None and cached[0] is settings:
+        return cached[1]
+    u_peak, tau_peak = peak_stroke_speed(settings)
+    apex = settings.controller.apex_height_m
+    v_want = None
+    if apex is not None:
+        v_want = launch_speed_for_height(
+            apex, FlightModel.from_settings(settings.ball, settings.air)
+        )
+    limits = _StrokeLimits(u_peak, tau_peak, v_want)
+    _limits_cache = (settings, limits)
+    return limits
+
+
+@numba.njit(cache=True)
+def _aim(v_in, d, e, u, w, mu, r, k, position):  # pragma: no cover - compiled
+    """The racket angles for the stroke, the ball's state after the contact (9,) and the
+    face centre at impact (3,): :func:`reflection_bc`, the contact and the face in one call.
+    A ball that would separate already goes on as it came."""
+    b, c = _reflection_bc(v_in, d, e, u, w, mu, r, k, 10)
+    n = np.array([math.cos(c) * math.sin(b), -math.sin(c), math.cos(b) * math.cos(c)])
+    after = np.zeros(9)
+    after[3:6] = v_in
+    after[6:9] = w
+    contact_impulse(after, n, u, e, mu, r, k)
+    return b, c, after, position - r * n
+
+
 def plan_stroke(
     prediction: ImpactPrediction,
     direction: FloatArray,
@@ -84,29 +130,25 @@ def plan_stroke(
     """The stroke that hits the predicted ball (spinning at ``spin`` (3,) rad/s, if known)
     so it leaves along ``direction`` (3,)."""
     c, robot = settings.controller, settings.robot
-    r = settings.ball.radius_m
     a = robot.max_accel_m_s2
-    u_peak, tau_peak = peak_stroke_speed(settings)
-    v_in = np.asarray(prediction.velocity, dtype=np.float64)
-    if c.apex_height_m is None:
+    limits = _limits(settings)
+    u_peak, tau_peak = limits.u_peak, limits.tau_peak
+    v_in = np.array(prediction.velocity, dtype=np.float64)
+    if limits.v_want is None:
         u, tau = u_peak, tau_peak
         lead = c.t0_s
     else:
-        model = FlightModel.from_settings(settings.ball, settings.air)
-        v_want = launch_speed_for_height(c.apex_height_m, model)
-        u = (v_want - c.restitution * abs(float(v_in[2]))) / (1.0 + c.restitution)
+        u = (limits.v_want - c.restitution * abs(float(v_in[2]))) / (1.0 + c.restitution)
         u = min(max(u, 0.0), u_peak)
         tau = u / a
         lead = c.t0_s - tau_peak + tau  # T_0 = dead time + τ_peak, measured
-    up = np.array([0.0, 0.0, u])
     w = np.zeros(3) if spin is None else np.asarray(spin, dtype=np.float64)
-    b, cc = reflection_bc(v_in, direction, c.restitution, up, w, c.friction, r)
-    n = bc_to_normal(b, cc)
-    after = apply_contact(
-        np.concatenate([np.zeros(3), v_in, w]), n, up, c.restitution, c.friction, r
-    )
-    after = np.concatenate([np.zeros(3), v_in, w]) if after is None else after
-    face = np.asarray(prediction.position, dtype=np.float64) - r * n
+    impact = np.array(prediction.position, dtype=np.float64)
+    b, cc, after, face = _aim(
+        v_in, np.asarray(direction, dtype=np.float64), float(c.restitution),
+        np.array([0.0, 0.0, u]), w, float(c.friction), float(settings.ball.radius_m),
+        SHELL_INERTIA, impact,
+    )  # fmt: skip
     rise = 0.5 * a * tau * tau if tau < tau_peak else 0.5 * a * tau_peak**2
     z_low = float(face[2] - rise)
     t_up = prediction.time - lead
@@ -114,14 +156,14 @@ def plan_stroke(
         t_impact=prediction.time,
         t_up=t_up,
         t_down=t_up + c.delta_t_s,
-        xy=face[:2].copy(),
+        xy=face[:2],
         z_low=z_low,
         z_high=z_low + c.delta_z_m,
         b=b,
         c=cc,
         racket_speed=u,
-        v_in=v_in.copy(),
-        v_out=after[3:6].copy(),
-        spin_out=after[6:9].copy(),
-        impact=np.asarray(prediction.position, dtype=np.float64).copy(),
+        v_in=v_in,
+        v_out=after[3:6],
+        spin_out=after[6:9],
+        impact=impact,
     )

@@ -8,7 +8,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from ..physics import FlightModel, _impact_many, _rk4_step
+from ..physics import FlightModel, _impact_many, _propagate_many, _rk4_step
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -238,3 +238,48 @@ def _mahalanobis_sq3(y, s):  # pragma: no cover - compiled
         for col in range(3):
             q += y[r] * inv[r, col] * y[col]
     return q / det
+
+
+# -- one frame of the UKF in two calls (the live loop's path; the steps above are its parts)
+@numba.njit(cache=True)
+def _predict_gate(sigmas, dt, h, kd, km, g, wm, wc, q, scale, z, r):  # pragma: no cover
+    """``dt`` s ahead from the sigma points (S, 9): the prior ``(x, P)`` (the unscented
+    transform of the flown points plus ``q``), its sigma points, and the squared
+    Mahalanobis distance of ``z`` (3,) from the predicted position under ``P_pp + r``.
+    Returns ``(ok, x, P, sigmas, d²)``; ``ok`` False when ``P`` has no Cholesky factor (the
+    caller draws the guarded points)."""
+    flown = _propagate_many(sigmas, dt, h, kd, km, g)
+    x, p = _unscented_transform(flown, wm, wc, q)
+    out = np.empty_like(sigmas)
+    ok = _merwe_sigmas(x, p, scale, out)
+    s = np.empty((3, 3))
+    y = np.empty(3)
+    for a in range(3):
+        y[a] = z[a] - x[a]
+        for b in range(3):
+            s[a, b] = p[a, b] + r[a, b]
+    return ok, x, p, out, _mahalanobis_sq3(y, s)
+
+
+@numba.njit(cache=True)
+def _update_impact(sigmas, x, p, wm, wc, z, r, scale, z_i, h, t_max, kd, km, g):  # pragma: no cover
+    """The update for the position ``z`` (3,) with covariance ``r``, then the impact of the
+    posterior's sigma points. Returns ``(code, x, P, sigmas, status, mean, cov)``: code 0
+    done (``status, mean, cov`` as :func:`_unscented_impact`), 1 the posterior is not
+    finite, 2 it has no Cholesky factor (the caller draws the guarded points and flies
+    them)."""
+    x1, p1, _s, _k, _y = _position_update(sigmas, x, p, wm, wc, z, r)
+    post = np.empty_like(sigmas)
+    mean = np.zeros(7)
+    cov = np.zeros((7, 7))
+    total = 0.0
+    for a in range(x1.shape[0]):
+        total += x1[a]
+        for b in range(x1.shape[0]):
+            total += p1[a, b]
+    if not math.isfinite(total):
+        return 1, x1, p1, post, 0, mean, cov
+    if not _merwe_sigmas(x1, p1, scale, post):
+        return 2, x1, p1, post, 0, mean, cov
+    status, mean, cov = _unscented_impact(post, wm, wc, z_i, h, t_max, kd, km, g)
+    return 0, x1, p1, post, status, mean, cov

@@ -68,6 +68,10 @@ class LinearPredictor(GuardedUpdate):
         cov[0:6, 0:6] = self._kf.P
         return mean, cov
 
+    @property
+    def mean(self) -> FloatArray | None:
+        return None if self._n == 0 else np.concatenate([self._kf.x, np.zeros(3)])
+
     def _step_and_predict(
         self, t: float, z: FloatArray, r: FloatArray
     ) -> ImpactPrediction | NoPrediction:

@@ -104,3 +104,8 @@ class Predictor(Protocol):
     @property
     def state(self) -> tuple[FloatArray, FloatArray] | None:
         """Current state mean (9,) and covariance (9, 9), or None before any measurement."""
+
+    @property
+    def mean(self) -> FloatArray | None:
+        """The mean of ``state`` alone (a copy), without copying the covariance: the
+        real-time loop reads it every frame."""

@@ -31,8 +31,10 @@ from ._kernels import (
     _mahalanobis_sq3,
     _merwe_sigmas,
     _position_update,
+    _predict_gate,
     _unscented_impact,
     _unscented_transform,
+    _update_impact,
 )
 from ._types import ImpactPrediction, NoPrediction, Prior
 
@@ -135,6 +137,42 @@ class UnscentedFilter:
         )
         self._sigmas = None
 
+    # -- a frame in two compiled calls: the same steps as predict, update and impact ------
+    def predict_gate(self, dt: float, z: FloatArray, r: FloatArray) -> float:
+        """:meth:`predict` by ``dt`` s, then the squared Mahalanobis distance of the
+        measurement ``z`` (3,) with covariance ``r`` (3, 3) from the prior."""
+        kd, km, g = self._params
+        ok, x, p, sigmas, d2 = _predict_gate(
+            self.sigmas, float(dt), self._step, kd, km, g, self.Wm, self.Wc, self.Q,
+            self._scale, z, r,
+        )  # fmt: skip
+        self.x, self.P = x, p
+        # no Cholesky factor: the guarded points (LinAlgError when P is not finite)
+        self._sigmas = sigmas if ok else self.sigma_points(x, p)
+        return float(d2)
+
+    def update_impact(
+        self, z: FloatArray, r: FloatArray, z_i: float, t_max: float
+    ) -> tuple[bool, int, FloatArray, FloatArray]:
+        """:meth:`update` with ``z``, ``r``, then the posterior's sigma points flown to the
+        plane ``z = z_i`` (within ``t_max`` s): ``(finite, status, mean (7,), cov (7, 7))``
+        with ``status`` as ``_unscented_impact``; ``finite`` False (nothing flown) when the
+        posterior is not finite."""
+        kd, km, g = self._params
+        code, x, p, sigmas, status, mean, cov = _update_impact(
+            self.sigmas, self.x, self.P, self.Wm, self.Wc, z, r, self._scale, float(z_i),
+            self._step, float(t_max), kd, km, g,
+        )  # fmt: skip
+        self.x, self.P = x, p
+        self._sigmas = sigmas if code == 0 else None
+        if code == 1:
+            return False, 0, mean, cov
+        if code == 2:  # no Cholesky factor: fly the guarded points
+            status, mean, cov = _unscented_impact(
+                self.sigmas, self.Wm, self.Wc, float(z_i), self._step, float(t_max), kd, km, g
+            )
+        return True, int(status), mean, cov
+
 
 class UkfPredictor(GuardedUpdate):
     """UKF impact predictor; the prior is the state at the time of the first measurement."""
@@ -180,10 +218,16 @@ class UkfPredictor(GuardedUpdate):
             return None
         return self._ukf.x.copy(), self._ukf.P.copy()
 
+    @property
+    def mean(self) -> FloatArray | None:
+        return None if self._n == 0 else self._ukf.x.copy()
+
     def _step_and_predict(
         self, t: float, z: FloatArray, r: FloatArray
     ) -> ImpactPrediction | NoPrediction:
         u = self._ukf
+        gated = self._n >= GATE_AFTER
+        d2 = 0.0
         if self._last_t is not None:
             dt = t - self._last_t
             if dt != self._q_dt:  # the camera rate is fixed: build Q once per interval
@@ -192,33 +236,23 @@ class UkfPredictor(GuardedUpdate):
                 q[6:9, 6:9] = np.eye(3) * SPIN_PROCESS_STD**2
                 u.Q = q
                 self._q_dt = dt
-            u.predict(dt)
+            d2 = u.predict_gate(dt, z, r)
+        elif gated:  # (not reached: measurements come before the gate)
+            d2 = _mahalanobis_sq3(z - u.x[0:3], u.P[0:3, 0:3] + r)
         self._last_t = t
         # the measurement is linear in the state, so its unscented innovation covariance is
-        # exactly P_pp + R: gate on that before touching the filter
-        if (
-            self._n >= GATE_AFTER
-            and _mahalanobis_sq3(z - u.x[0:3], u.P[0:3, 0:3] + r) > self._gate_sq
-        ):
+        # exactly P_pp + R: gated on that before the filter takes it
+        if gated and d2 > self._gate_sq:
             self._rejected_in_row += 1
             if self._rejected_in_row < MAX_CONSECUTIVE_REJECTIONS:
                 return NoPrediction(self._n, "measurement rejected: outside the gate")
             self._set_state(self._prior.mean, self._prior.cov)
-        u.update(z, r)
+        finite, status, mean, cov = u.update_impact(z, r, self.impact_height, self._t_max)
         self._rejected_in_row = 0
         self._n += 1
-        if not all_finite(u.x, u.P):
+        if not finite:
             self.reset()
             return NoPrediction(0, "numerical failure: filter restarted")
-        return self._impact(t)
-
-    def _impact(self, t: float) -> ImpactPrediction | NoPrediction:
-        u = self._ukf
-        kd, km, g = self.model.params
-        # the posterior's sigma points: drawn once, for this and the next predict
-        status, mean, cov = _unscented_impact(
-            u.sigmas, u.Wm, u.Wc, self.impact_height, self._step, self._t_max, kd, km, g
-        )
         # status 1: some sigma points never reach the plane; the kernel then reports the
         # centre as the mean and the spread of those that do as the covariance
         if status == 2:

@@ -4,6 +4,13 @@ Fixed threshold → external contours → shape checks from the blob's pixel mom
 aspect of the second moments, skewness of the third, not touching the image border) →
 closest to a reference pixel when several remain. The centre is the intensity-weighted
 mean over the blob's pixels (contour vertices are integers and would quantise it).
+
+Two implementations of the same blobs: OpenCV's ``threshold`` + ``findContours``
+(``RETR_EXTERNAL``) over a whole frame, and for a search window one compiled pass
+(:func:`_window_blobs`) that labels the window's 8-connected bright components and keeps
+those not inside another's hole, exactly the outer contours OpenCV returns. A window is a
+few thousand pixels, where OpenCV's four calls and the Python around them cost several
+times the work (measured: ``tests/test_vision.py`` checks both give the same blobs).
 """
 
 from __future__ import annotations
@@ -126,6 +133,117 @@ def _blob_figures(image, x0, y0, x1, y1, threshold, floor_dn, directions):  # pr
     return n, aspect, skew, cx / total, cy / total, peak
 
 
+# the compiled window pass serves windows up to this many pixels (its label planes and
+# flood stack are allocated per call); larger ones, and whole frames, go to OpenCV
+WINDOW_MAX_PX = 160 * 160
+
+
+@numba.njit(cache=True)
+def _flood(lab, bright, y, x, label, eight, stack):  # pragma: no cover - compiled
+    """Give ``label`` to the component of ``(y, x)`` in the padded planes: bright pixels
+    8-connected if ``eight``, else dark ones 4-connected. Returns its box (x0, y0, x1, y1)
+    in padded pixels, end exclusive."""
+    h, w = lab.shape
+    lab[y, x] = label
+    stack[0, 0], stack[0, 1] = y, x
+    top = 1
+    bx0, by0, bx1, by1 = x, y, x + 1, y + 1
+    while top > 0:
+        top -= 1
+        cy, cx = stack[top, 0], stack[top, 1]
+        for dy in range(-1, 2):
+            ny = cy + dy
+            if ny < 0 or ny >= h:
+                continue
+            for dx in range(-1, 2):
+                if dx == 0 and dy == 0:
+                    continue
+                if not eight and dx != 0 and dy != 0:
+                    continue
+                nx = cx + dx
+                if nx < 0 or nx >= w or lab[ny, nx] != 0 or bright[ny, nx] != eight:
+                    continue
+                lab[ny, nx] = label
+                stack[top, 0], stack[top, 1] = ny, nx
+                top += 1
+                bx0, by0 = min(bx0, nx), min(by0, ny)
+                bx1, by1 = max(bx1, nx + 1), max(by1, ny + 1)
+    return bx0, by0, bx1, by1
+
+
+@numba.njit(cache=True)
+def _window_blobs(
+    image, x0, y0, x1, y1, threshold, min_box, max_box, floor_dn, directions
+):  # pragma: no cover - compiled
+    """The blobs of ``image[y0:y1, x0:x1]`` as OpenCV finds them there (threshold, outer
+    contours of 8-connected components, their bounding boxes), before the shape checks:
+    rows ``(area, aspect, skew, cx, cy, peak)`` in full-image pixels, for boxes of
+    ``min_box..max_box`` pixels not touching the window's edge.
+
+    The window is padded with one dark pixel all round (as ``findContours`` pads). The
+    dark pixels 4-connected to the padding are the outside; a component is external when
+    the dark pixel left of its first pixel in raster order is outside (that pixel is dark,
+    and it lies in the region that surrounds the component: a hole of the component itself
+    would need the component above it, and the first pixel is in its top row). Only a
+    component whose box lies strictly inside another's can be in a hole, so the outside is
+    flooded only when there is one."""
+    h, w = y1 - y0 + 2, x1 - x0 + 2
+    bright = np.zeros((h, w), np.bool_)
+    lit = np.empty((h * w, 2), np.int32)  # the bright pixels (padded), in raster order
+    n_bright = 0
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            if image[y, x] > threshold:
+                bright[y - y0 + 1, x - x0 + 1] = True
+                lit[n_bright, 0], lit[n_bright, 1] = y - y0 + 1, x - x0 + 1
+                n_bright += 1
+    if n_bright == 0:
+        return np.empty((0, 6))
+    lab = np.zeros((h, w), np.int32)
+    stack = np.empty((n_bright, 2), np.int32)
+    boxes = np.empty((n_bright, 6), np.int64)  # x0, y0, x1, y1 (padded), first pixel y, x
+    n = 0
+    for i in range(n_bright):
+        y, x = lit[i, 0], lit[i, 1]
+        if lab[y, x] == 0:
+            bx0, by0, bx1, by1 = _flood(lab, bright, y, x, n + 1, True, stack)
+            boxes[n, 0], boxes[n, 1], boxes[n, 2], boxes[n, 3] = bx0, by0, bx1, by1
+            boxes[n, 4], boxes[n, 5] = y, x
+            n += 1
+    out = np.empty((n, 6))
+    k = 0
+    outside = False
+    for i in range(n):
+        bx0, by0, bx1, by1 = boxes[i, 0], boxes[i, 1], boxes[i, 2], boxes[i, 3]
+        bw, bh = bx1 - bx0, by1 - by0
+        if bw * bh < min_box or bw * bh > max_box:
+            continue
+        if bx0 <= 1 or by0 <= 1 or bx1 >= w - 1 or by1 >= h - 1:
+            continue  # cut by the window's edge: the centre would be biased
+        enclosed = False
+        for j in range(n):
+            if (
+                boxes[j, 0] < bx0 and boxes[j, 1] < by0
+                and boxes[j, 2] > bx1 and boxes[j, 3] > by1
+            ):  # fmt: skip
+                enclosed = True
+                break
+        if enclosed:
+            if not outside:  # the dark region of the padding, once
+                _flood(lab, bright, 0, 0, -1, False, np.empty((h * w, 2), np.int32))
+                outside = True
+            if lab[boxes[i, 4], boxes[i, 5] - 1] != -1:
+                continue  # inside another component's hole: not an outer contour
+        gx, gy = bx0 - 1 + x0, by0 - 1 + y0  # the box in full-image pixels
+        area, aspect, skew, cx, cy, peak = _blob_figures(
+            image, gx, gy, gx + bw, gy + bh, threshold, floor_dn, directions
+        )
+        out[k, 0], out[k, 1], out[k, 2] = area, aspect, skew
+        out[k, 3], out[k, 4], out[k, 5] = cx, cy, peak
+        k += 1
+    return out[:k]
+
+
 def find_blobs(
     image: ImageU8,
     config: DetectorConfig,
@@ -142,6 +260,30 @@ def find_blobs(
     x1, y1 = min(w_img, x1), min(h_img, y1)
     if x1 - x0 < 3 or y1 - y0 < 3:
         return []
+    if roi is not None and (x1 - x0) * (y1 - y0) <= WINDOW_MAX_PX:
+        return _compiled_blobs(image, config, x0, y0, x1, y1)
+    return _contour_blobs(image, config, x0, y0, x1, y1)
+
+
+def _compiled_blobs(
+    image: ImageU8, config: DetectorConfig, x0: int, y0: int, x1: int, y1: int
+) -> list[Blob]:
+    """The blobs of the window ``[x0, x1) × [y0, y1)`` (inside the image), one compiled pass."""
+    rows = _window_blobs(
+        image, x0, y0, x1, y1, config.threshold_dn, config.min_area_px,
+        4.0 * config.max_area_px, 0.5 * config.threshold_dn, _DIRECTIONS,
+    )  # fmt: skip
+    return [
+        Blob(np.array([cx, cy]), area, aspect, skew, int(peak))
+        for area, aspect, skew, cx, cy, peak in rows.tolist()
+        if _passes(config, area, aspect, skew, cx)
+    ]
+
+
+def _contour_blobs(
+    image: ImageU8, config: DetectorConfig, x0: int, y0: int, x1: int, y1: int
+) -> list[Blob]:
+    """The same blobs through OpenCV's threshold and outer contours."""
     view = image[y0:y1, x0:x1]
     if int(view.max()) <= config.threshold_dn:
         return []  # nothing above the threshold (the ball out of view): a third of the cost
@@ -160,12 +302,20 @@ def find_blobs(
         area, aspect, skew, cx, cy, peak = _blob_figures(
             image, gx, gy, gx + bw, gy + bh, config.threshold_dn, floor_dn, _DIRECTIONS
         )
-        if not config.min_area_px <= area <= config.max_area_px:
-            continue
-        if aspect > config.max_aspect or skew > config.max_skewness or cx < 0.0:
+        if not _passes(config, area, aspect, skew, cx):
             continue
         blobs.append(Blob(np.array([cx, cy]), float(area), float(aspect), float(skew), int(peak)))
     return blobs
+
+
+def _passes(config: DetectorConfig, area: float, aspect: float, skew: float, cx: float) -> bool:
+    """The shape checks on a blob's figures (``cx < 0``: no weight above the floor)."""
+    return (
+        config.min_area_px <= area <= config.max_area_px
+        and aspect <= config.max_aspect
+        and skew <= config.max_skewness
+        and cx >= 0.0
+    )
 
 
 def roi_around(px: FloatArray, half_px: int) -> tuple[int, int, int, int]:

@@ -56,10 +56,11 @@ class StereoPipeline:
         self._blank = (settings.height, settings.width, settings.background_dn)
 
     def warm_up(self, p_world: FloatArray) -> None:
-        """Process a ball drawn at ``p_world`` (3,), so every compiled kernel of detection,
-        undistortion, triangulation and the size check is loaded (a blank image skips
-        them), for writable and read-only images (cameras hand over read-only buffers:
-        another compiled type). Forgets the detection afterwards."""
+        """Process a ball drawn at ``p_world`` (3,), so every compiled kernel of detection
+        (the whole frame's and the search window's), undistortion, triangulation and the
+        size check is loaded (a blank image skips them), for writable and read-only images
+        (cameras hand over read-only buffers: another compiled type). Forgets the
+        detection afterwards."""
         h, w, background = self._blank
         images = []
         for cam in self.rig.cameras:
@@ -69,10 +70,12 @@ class StereoPipeline:
                 r_px = max(2, round(cam.K[0, 0] * self.ball_radius_m / z))
                 cv2.circle(img, (round(u), round(v)), r_px, 255, -1)
             images.append(img)
-        self.process(*images)
-        for img in images:
-            img.flags.writeable = False
-        self.process(*images, hint_world=p_world)
+        for writable in (True, False):
+            for img in images:
+                img.flags.writeable = writable
+            self.reset()  # no last detection: the whole frame is searched
+            self.process(*images)
+            self.process(*images, hint_world=p_world)
         self.reset()
 
     def reset(self) -> None:
