@@ -413,8 +413,13 @@ class ControlLoop:
 
     def tick(self, t: float) -> RacketSetpoint:
         """Compute, clamp and publish the set-point for ``t``; check the watchdog."""
-        self.t = max(self.t, t)
         self._retune_watchdogs(t)
+        return self._tick(t)
+
+    def _tick(self, t: float) -> RacketSetpoint:
+        """:meth:`tick` without re-deriving the watchdog limits (a frame's tick: the frame
+        re-derives them after its set-point is out)."""
+        self.t = max(self.t, t)
         if self.armed:
             why = self.watchdog.expired(t)
             if why is not None:
@@ -489,9 +494,10 @@ class ControlLoop:
         self._gaps["camera"].add(now)
         self.measurement = m
         if self.mode is Mode.ARMED:
-            self.tick(now)  # the link check that moves an armed loop to waiting
+            self._tick(now)  # the link check that moves an armed loop to waiting
         if not self.armed or self.mode is Mode.ARMED:
             self.frame_done = time.perf_counter()
+            self._retune_watchdogs(now)
             return
         t1 = time.perf_counter()
         before = self.juggler.phase
@@ -514,12 +520,15 @@ class ControlLoop:
             self.prediction = result
         if self.publish_on_frame:
             t2 = time.perf_counter()
-            self.tick(now)
+            self._tick(now)
             self.latency.add("control", 1e3 * (time.perf_counter() - t2))
         self.frame_done = time.perf_counter()
         self.latency.add("frame", 1e3 * (self.frame_done - t0))
         # recorded after the set-point is out: the frame's own messages wait, the robot not
         self._record_flight(t, m, result)
+        # and the watchdogs' limits (once a second, the gaps' quantile: 0.2-0.5 ms that were
+        # on one frame's path in sixty, a tail of the loop's latency)
+        self._retune_watchdogs(now)
 
     def _sync_phase(self, t: float) -> None:
         """Mirror the juggler's phase into the mode and record its events."""

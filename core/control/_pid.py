@@ -30,27 +30,46 @@ class ImpactPid:
         self.integral = np.zeros(2)
         self.previous = None
 
-    def _terms(self, error: FloatArray) -> tuple[FloatArray, FloatArray]:
-        integral = self.integral + error
+    def _terms(self, e: tuple[float, float]) -> tuple[list[float], list[float]]:
+        """The integral and derivative after the error ``e``, per axis (plain floats: two
+        numbers, where numpy's calls cost more than the arithmetic; replanned every frame)."""
+        integral = [a + b for a, b in zip(self.integral.tolist(), e, strict=True)]
         if self.ki > 0.0:  # anti-windup: the integral alone never exceeds the tilt limit
-            integral = np.clip(integral, -self.limit_rad / self.ki, self.limit_rad / self.ki)
-        derivative = np.zeros(2) if self.previous is None else error - self.previous
+            cap = self.limit_rad / self.ki
+            integral = [min(max(v, -cap), cap) for v in integral]
+        if self.previous is None:
+            derivative = [0.0, 0.0]
+        else:
+            derivative = [a - b for a, b in zip(e, self.previous.tolist(), strict=True)]
         return integral, derivative
 
     def output(self, error: FloatArray) -> FloatArray:
         """Tilt (2,) rad for ``error`` (2,) m, clipped to ``±limit_rad``."""
-        e = np.asarray(error, dtype=np.float64)
+        e = _pair(error)
         integral, derivative = self._terms(e)
-        u = self.kp * e + self.ki * integral + self.kd * derivative
-        return np.clip(u, -self.limit_rad, self.limit_rad)
+        lim = self.limit_rad
+        return np.array(
+            [
+                min(max(self.kp * ei + self.ki * ii + self.kd * di, -lim), lim)
+                for ei, ii, di in zip(e, integral, derivative, strict=True)
+            ]
+        )
 
     def commit(self, error: FloatArray) -> None:
-        e = np.asarray(error, dtype=np.float64)
-        self.integral, _ = self._terms(e)
-        self.previous = e
+        e = _pair(error)
+        integral, _ = self._terms(e)
+        self.integral = np.array(integral)
+        self.previous = np.array(e)
+
+
+def _pair(error: FloatArray) -> tuple[float, float]:
+    """The (2,) error as two floats."""
+    x, y = np.asarray(error, dtype=np.float64).reshape(2).tolist()
+    return x, y
 
 
 def tilted_direction(tilt: FloatArray) -> FloatArray:
     """Unit direction (3,) tilted from ``+z`` by ``tilt`` (2,) rad towards ``+x`` and ``+y``."""
-    d = np.array([math.tan(tilt[0]), math.tan(tilt[1]), 1.0])
-    return d / np.linalg.norm(d)
+    tx, ty = math.tan(float(tilt[0])), math.tan(float(tilt[1]))
+    norm = math.sqrt(tx * tx + ty * ty + 1.0)
+    return np.array([tx / norm, ty / norm, 1.0 / norm])

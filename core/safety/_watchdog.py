@@ -6,8 +6,6 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Iterable
 
-import numpy as np
-
 
 class Watchdog:
     """Expires when any watched source (e.g. "camera", "robot") has been silent for longer than
@@ -69,7 +67,13 @@ class GapTracker:
         """The ``q`` quantile of the gaps (s), None before ``window / 10`` of them."""
         if len(self._gaps) < max(10, (self._gaps.maxlen or 0) // 10):
             return None
-        return float(np.quantile(np.fromiter(self._gaps, float), q))
+        # numpy's linear interpolation between order statistics; sorted floats cost a
+        # third of np.quantile on a window this size
+        ordered = sorted(self._gaps)
+        pos = (len(ordered) - 1) * min(max(float(q), 0.0), 1.0)
+        i = int(pos)
+        j = min(i + 1, len(ordered) - 1)
+        return ordered[i] + (ordered[j] - ordered[i]) * (pos - i)
 
 
 def derived_timeout(
