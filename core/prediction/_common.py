@@ -35,11 +35,11 @@ def measurement_problem(
     p = _as_float_array(p_world)
     if p is None or p.shape != (3,):
         return "measurement rejected: position must be 3 numbers"
-    if not np.isfinite(p).all():
+    if not _finite(p):
         return "measurement rejected: position is not finite"
     if cov is not None:
         c = _as_float_array(cov)
-        if c is None or c.shape != (3, 3) or not np.isfinite(c).all():
+        if c is None or c.shape != (3, 3) or not _finite(c):
             return "measurement rejected: covariance must be a finite 3×3 matrix"
         if not _positive_definite3(c):
             return "measurement rejected: covariance is not positive definite"
@@ -56,6 +56,12 @@ def _as_float_array(x: object) -> FloatArray | None:
         return np.asarray(x, dtype=np.float64)
     except (TypeError, ValueError):
         return None
+
+
+def _finite(a: FloatArray) -> bool:
+    """Every entry of a small float array finite (plain floats: numpy's two calls cost more
+    than the nine comparisons)."""
+    return all(map(math.isfinite, a.reshape(-1).tolist()))
 
 
 def _positive_definite3(c: FloatArray) -> bool:

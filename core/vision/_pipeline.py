@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -54,6 +55,10 @@ class StereoPipeline:
         self.triangulator = Triangulator(rig)
         self._last_px: tuple[FloatArray, FloatArray] | None = None
         self._blank = (settings.height, settings.width, settings.background_dn)
+        # per camera, for the size check: the depth row of T_cam_world and fx, as floats
+        self._depth_rows = [
+            (tuple(cam.T_cam_world[2].tolist()), float(cam.K[0, 0])) for cam in rig.cameras
+        ]
 
     def warm_up(self, p_world: FloatArray) -> None:
         """Process a ball drawn at ``p_world`` (3,), so every compiled kernel of detection
@@ -118,10 +123,13 @@ class StereoPipeline:
         and the two cameras' against each other: a ball merged with a reflection in one
         image, or a reflection paired by chance, fails (rendered balls stay within ±30 %)."""
         ratios = []
-        for cam, blob in zip(self.rig.cameras, blobs, strict=True):
-            depth = cam.project_one(p_world)[2]
-            r_px = cam.K[0, 0] * self.ball_radius_m / depth
-            ratios.append(blob.area_px / (np.pi * r_px * r_px))
+        x, y, z = p_world.tolist()
+        for ((a, b, c, d), fx), blob in zip(self._depth_rows, blobs, strict=True):
+            depth = a * x + b * y + c * z + d  # the camera-frame z of the point
+            if not depth > 0.0:
+                return False  # not in front of this camera: no size to compare
+            r_px = fx * self.ball_radius_m / depth
+            ratios.append(blob.area_px / (math.pi * r_px * r_px))
         lo, hi = 1.0 / self.max_area_ratio, self.max_area_ratio
         return all(lo <= r <= hi for r in ratios) and lo <= ratios[0] / ratios[1] <= hi
 
@@ -135,8 +143,8 @@ class StereoPipeline:
         None when no pair is within ``max_residual_px`` (never a wrong pairing).
         """
         refs: tuple[FloatArray | None, FloatArray | None]
-        if hint_world is not None and np.all(np.isfinite(hint_world)):
-            hint = np.asarray(hint_world, dtype=np.float64)
+        hint = None if hint_world is None else np.asarray(hint_world, dtype=np.float64)
+        if hint is not None and all(math.isfinite(v) for v in hint.reshape(-1).tolist()):
             uvz = [cam.project_one(hint) for cam in self.rig.cameras]
             refs = tuple(None if z <= 0.0 else np.array([u, v]) for u, v, z in uvz)  # type: ignore[assignment]
         elif self._last_px is not None:
