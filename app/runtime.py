@@ -525,6 +525,8 @@ class Runtime:
             "caught": sum(r.caught for r in throws),
             "lost": sum(r.lost for r in throws),
             "bounces": sum(r.bounces for r in throws),
+            # why each one that is over ended, oldest first (the same throws as "lost")
+            "ended": [r.end for r in reversed(throws) if r.ended_t is not None],
         }
         st = self.link.stats
         out["rsi"] = {

@@ -108,6 +108,31 @@ def test_throw_flies_in_the_published_state(runtime):
     assert s1.ball_truth[0] < s0.ball_truth[0]  # moving along -x
 
 
+def test_metrics_count_and_name_only_the_throws_since_their_reset(runtime):
+    """``/api/metrics``' throws (what ``juggler bench --section live`` reports) are those of
+    the measurement: a ball lost before the reset is neither counted nor named."""
+    log = runtime.loop.throws
+    now = runtime.now()
+    log.thrown(1, now - 2.0)
+    log.started(1, now - 1.9)
+    log.ended(1, now - 1.0, "lost: ball not seen", lost=True)
+    runtime.reset_metrics()
+    t0 = runtime.now()
+    log.thrown(2, t0 + 0.1)
+    log.started(2, t0 + 0.1)
+    log.bounced(2, 3)
+    log.ended(2, t0 + 0.5, "lost: ball fell past the racket", lost=True)
+    log.thrown(3, t0 + 0.6)  # still in the air
+    throws = runtime.metrics_snapshot()["throws"]
+    assert throws == {
+        "total": 2,
+        "caught": 1,
+        "lost": 1,
+        "bounces": 3,
+        "ended": ["lost: ball fell past the racket"],
+    }
+
+
 def test_inject_fault_validates_and_is_listed(runtime):
     runtime.inject_fault("drop:0.01")
     runtime.inject_fault("udp-loss:0.02,deadtime-jitter:0.005")

@@ -260,7 +260,6 @@ def _phase(settings: Settings, duration_s: float, loaded: bool, folder: Path) ->
             for th in threads:
                 th.join(timeout=60)
             m = client.get(f"{serve.base}/api/metrics").json()
-            throws = client.get(f"{serve.base}/api/throws").json()
             if loaded:  # what the server really answered: the set rate is only what was sent
                 answered = sum(load[k] for k in ("reads", "refused", "accepted_writes"))
                 load["http_answered_per_s"] = round(answered / (time.monotonic() - t_load), 1)
@@ -284,8 +283,9 @@ def _phase(settings: Settings, duration_s: float, loaded: bool, folder: Path) ->
         "bounces": m["throws"]["bounces"],
         "balls_lost": m["throws"]["lost"],
         "throws": m["throws"]["total"],
-        # why each ball that was not juggled on ended: a loss is read, not only counted
-        "ended": [t["end"] for t in throws if t["state"] == "over"],
+        # why each ball that was not juggled on ended: a loss is read, not only counted (the
+        # throws of the measurement, as "balls_lost": /api/throws lists older ones too)
+        "ended": m["throws"]["ended"],
         **({"load": load} if loaded else {}),
     }
 
