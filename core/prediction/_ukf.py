@@ -28,7 +28,6 @@ from ._common import (
 )
 from ._kernels import (
     _cholesky_upper,
-    _mahalanobis_sq3,
     _merwe_sigmas,
     _position_update,
     _predict_gate,
@@ -227,7 +226,7 @@ class UkfPredictor(GuardedUpdate):
     ) -> ImpactPrediction | NoPrediction:
         u = self._ukf
         gated = self._n >= GATE_AFTER
-        d2 = 0.0
+        d2 = 0.0  # a first measurement (none before it) is never gated
         if self._last_t is not None:
             dt = t - self._last_t
             if dt != self._q_dt:  # the camera rate is fixed: build Q once per interval
@@ -237,8 +236,6 @@ class UkfPredictor(GuardedUpdate):
                 u.Q = q
                 self._q_dt = dt
             d2 = u.predict_gate(dt, z, r)
-        elif gated:  # (not reached: measurements come before the gate)
-            d2 = _mahalanobis_sq3(z - u.x[0:3], u.P[0:3, 0:3] + r)
         self._last_t = t
         # the measurement is linear in the state, so its unscented innovation covariance is
         # exactly P_pp + R: gated on that before the filter takes it

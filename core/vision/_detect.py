@@ -8,9 +8,10 @@ mean over the blob's pixels (contour vertices are integers and would quantise it
 Two implementations of the same blobs: OpenCV's ``threshold`` + ``findContours``
 (``RETR_EXTERNAL``) over a whole frame, and for a search window one compiled pass
 (:func:`_window_blobs`) that labels the window's 8-connected bright components and keeps
-those not inside another's hole, exactly the outer contours OpenCV returns. A window is a
-few thousand pixels, where OpenCV's four calls and the Python around them cost several
-times the work (measured: ``tests/test_vision.py`` checks both give the same blobs).
+those not inside another's hole, exactly the outer contours OpenCV returns
+(``tests/test_vision.py`` compares the two). A window is a few thousand pixels, where
+OpenCV's calls and the Python around them cost about three times the pass (measured warm on
+a rendered ball's 81 × 81 window: 44 against 16 µs).
 """
 
 from __future__ import annotations
