@@ -270,9 +270,10 @@ def _compiled_blobs(
     image: ImageU8, config: DetectorConfig, x0: int, y0: int, x1: int, y1: int
 ) -> list[Blob]:
     """The blobs of the window ``[x0, x1) × [y0, y1)`` (inside the image), one compiled pass."""
-    rows = _window_blobs(
-        image, x0, y0, x1, y1, config.threshold_dn, config.min_area_px,
-        4.0 * config.max_area_px, 0.5 * config.threshold_dn, _DIRECTIONS,
+    rows = _window_blobs(  # the numbers' types fixed: one compiled signature per image type
+        image, int(x0), int(y0), int(x1), int(y1), int(config.threshold_dn),
+        float(config.min_area_px), 4.0 * config.max_area_px, 0.5 * config.threshold_dn,
+        _DIRECTIONS,
     )  # fmt: skip
     return [
         Blob(np.array([cx, cy]), area, aspect, skew, int(peak))
