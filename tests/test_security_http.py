@@ -446,6 +446,10 @@ def _serve_args(tmp_path, *extra):
         f"recordings.dir={tmp_path / 'rec'}",
         "--set",
         f"server.token_file={tmp_path / 'default-token'}",
+        # the token's ways in are the server's: its runtime in a thread (a process of its
+        # own is tests/test_server_lifecycle.py's), 8 → 2 s a test
+        "--set",
+        "server.runtime=thread",
         *extra,
     ]
 
