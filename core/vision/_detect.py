@@ -10,8 +10,8 @@ Two implementations of the same blobs: OpenCV's ``threshold`` + ``findContours``
 (:func:`_window_blobs`) that labels the window's 8-connected bright components and keeps
 those not inside another's hole, exactly the outer contours OpenCV returns
 (``tests/test_vision.py`` compares the two). A window is a few thousand pixels, where
-OpenCV's calls and the Python around them cost about three times the pass (measured warm on
-a rendered ball's 81 × 81 window: 44 against 16 µs).
+OpenCV's calls and the Python around them cost about twice as much (measured warm on a
+rendered ball's 81 × 81 window: 44 against 23 µs, 16 of them the compiled pass).
 """
 
 from __future__ import annotations
